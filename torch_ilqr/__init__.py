@@ -1,6 +1,24 @@
 """torch_ilqr: batched iterative LQR with balanced-truncation model reduction."""
 
 from torch_ilqr import systems
+from torch_ilqr.cost import QuadraticCost
+from torch_ilqr.dynamics import DiscreteDynamics, discretize
+from torch_ilqr.lqr import LQRSolution, lqr, riccati_step
+from torch_ilqr.result import ILQRResult, Status
+from torch_ilqr.solver import ILQR, backward_pass, forward_pass
 
-__all__ = ["systems"]
+__all__ = [
+    "ILQR",
+    "DiscreteDynamics",
+    "ILQRResult",
+    "LQRSolution",
+    "QuadraticCost",
+    "Status",
+    "backward_pass",
+    "discretize",
+    "forward_pass",
+    "lqr",
+    "riccati_step",
+    "systems",
+]
 __version__ = "0.1.0"

@@ -1,5 +1,15 @@
 """Continuous-time systems (``forward(x, u) -> xdot``) and the discrete toy maps of Sec. 2.4."""
 
 from torch_ilqr.systems.base import ControlSystem, autograd_jacobians
+from torch_ilqr.systems.pendulum import InvertedPendulum
+from torch_ilqr.systems.toys import LinearStateQuadraticControl, QuadraticStateLinearControl
+from torch_ilqr.systems.two_link_arm import TwoLinkArm
 
-__all__ = ["ControlSystem", "autograd_jacobians"]
+__all__ = [
+    "ControlSystem",
+    "InvertedPendulum",
+    "LinearStateQuadraticControl",
+    "QuadraticStateLinearControl",
+    "TwoLinkArm",
+    "autograd_jacobians",
+]

@@ -1,0 +1,80 @@
+"""ti.lqr against the closed-form least-squares solution of the stacked problem."""
+
+import pytest
+import torch
+
+import torch_ilqr as ti
+from tests.conftest import random_controllable
+
+
+def stacked_optimum(As, Bs, Q, R, Qf, x0):
+    """Minimize (2.2) over U directly: X = Φ x0 + Γ U, J = XᵀQ̄X + UᵀR̄U (dense, exact)."""
+    N, n, m = len(As), Q.shape[0], R.shape[0]
+    Phi = [torch.eye(n)]
+    for A in As:
+        Phi.append(A @ Phi[-1])
+    Gam = torch.zeros((N + 1) * n, N * m)
+    for k in range(1, N + 1):
+        for j in range(k):
+            T = torch.eye(n)
+            for i in range(j + 1, k):
+                T = As[i] @ T
+            Gam[k * n:(k + 1) * n, j * m:(j + 1) * m] = T @ Bs[j]
+    Qbar = torch.block_diag(*([Q] * N + [Qf]))
+    Rbar = torch.block_diag(*([R] * N))
+    Phi = torch.cat(Phi, 0)
+    H = Gam.T @ Qbar @ Gam + Rbar
+    U = -torch.linalg.solve(H, Gam.T @ Qbar @ Phi @ x0)
+    X = Phi @ x0 + Gam @ U
+    return U.reshape(N, m), X.reshape(N + 1, n), X @ Qbar @ X + U @ Rbar @ U
+
+
+@pytest.mark.parametrize("n,m,N,varying", [(3, 1, 8, False), (4, 2, 12, False), (3, 2, 6, True)])
+def test_lqr_matches_stacked_least_squares(n, m, N, varying):
+    g = torch.Generator().manual_seed(n * 10 + m)
+    if varying:
+        As = [random_controllable(n, m, s)[0] for s in range(N)]
+        Bs = [torch.randn(n, m, generator=g) for _ in range(N)]
+        A, B = torch.stack(As), torch.stack(Bs)
+    else:
+        A, B = random_controllable(n, m, seed=n + m)
+        As, Bs = [A] * N, [B] * N
+    L = torch.randn(n, n, generator=g)
+    Q, Qf = L @ L.T / n, torch.eye(n) * 2.0
+    R = torch.eye(m) * 0.3 + 0.1
+    x0 = torch.randn(n, generator=g)
+    sol = ti.lqr(A, B, Q, R, Qf, N)
+    X, U = sol.rollout(x0)
+    U_ref, X_ref, J_ref = stacked_optimum(As, Bs, Q, R, Qf, x0)
+    torch.testing.assert_close(U, U_ref, rtol=0, atol=1e-10)
+    torch.testing.assert_close(X, X_ref, rtol=0, atol=1e-10)
+    torch.testing.assert_close(sol.cost(x0), J_ref, rtol=1e-10, atol=0)
+    assert sol.K.shape == (N, m, n) and sol.P.shape == (N + 1, n, n)
+
+
+def test_lqr_batched_per_step_matrices():
+    A, B = random_controllable(3, 1, seed=3)
+    N = 5
+    Ab = torch.stack([A * s for s in (1.0, 0.5)])[:, None].expand(2, N, 3, 3)
+    Bb = B.expand(2, N, 3, 1)
+    sol = ti.lqr(Ab, Bb, torch.eye(3), torch.eye(1), torch.eye(3), N)
+    for i, s in enumerate((1.0, 0.5)):
+        ref = ti.lqr(A * s, B, torch.eye(3), torch.eye(1), torch.eye(3), N)
+        torch.testing.assert_close(sol.K[i], ref.K, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(R=-torch.eye(1)), "R must be symmetric positive definite"),
+        (dict(Q=torch.tensor([[1.0, 2.0], [0.0, 1.0]])), "Q must be symmetric"),
+        (dict(N=0), "N must be >= 1"),
+        (dict(B=torch.zeros(3, 1)), "A must be"),
+    ],
+)
+def test_lqr_bad_input(kwargs, match):
+    args = dict(A=torch.eye(2), B=torch.ones(2, 1), Q=torch.eye(2), R=torch.eye(1),
+                Qf=torch.eye(2), N=3)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        ti.lqr(**args)

@@ -1,0 +1,227 @@
+"""Discrete-time dynamics x_{k+1} = F(x_k, u_k) and their Jacobians.
+
+Shapes: x (..., n), u (..., m); trajectories X (..., N+1, n), U (..., N, m);
+Jacobians A (..., N, n, n) = dF/dx, B (..., N, n, m) = dF/du.
+A continuous-time system (``forward(x, u) -> xdot``, see ``torch_ilqr.systems``) becomes a
+``DiscreteDynamics`` through ``discretize(system, dt, method)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch import Tensor, nn
+
+from torch_ilqr._validation import check_positive
+from torch_ilqr.systems.base import autograd_jacobians
+
+METHODS = ("euler", "rk4", "backward_euler")
+
+StepFn = Callable[[Tensor, Tensor], Tensor]
+JacobianFn = Callable[[Tensor, Tensor], tuple[Tensor, Tensor]]
+
+
+class DiscreteDynamics(nn.Module):
+    """A discrete-time map ``step_fn(x, u) -> x_next``, batched over leading dims.
+
+    ``jacobian_fn(x, u) -> (A (..., n, n), B (..., n, m))`` gives its Jacobians; without it they
+    come from one vmapped ``torch.func.jacrev`` call over all (member, step) pairs.
+    """
+
+    def __init__(
+        self,
+        step_fn: StepFn | None = None,
+        *,
+        state_dim: int,
+        control_dim: int,
+        jacobian_fn: JacobianFn | None = None,
+    ):
+        super().__init__()
+        if int(state_dim) < 1 or int(control_dim) < 1:
+            raise ValueError(
+                f"state_dim and control_dim must be >= 1, got {state_dim} and {control_dim}"
+            )
+        if step_fn is not None and not callable(step_fn):
+            raise ValueError(f"step_fn must be callable, got {type(step_fn)!r}")
+        self.state_dim = int(state_dim)
+        self.control_dim = int(control_dim)
+        self._step_fn = step_fn
+        self._jacobian_fn = jacobian_fn
+
+    # -- the map -------------------------------------------------------------------------
+    def step(self, x: Tensor, u: Tensor) -> Tensor:
+        """x (..., n), u (..., m) -> x_next (..., n)."""
+        if self._step_fn is None:
+            raise NotImplementedError("DiscreteDynamics needs a step_fn or a step() override")
+        return self._step_fn(x, u)
+
+    def forward(self, x: Tensor, u: Tensor) -> Tensor:
+        return self.step(x, u)
+
+    def rollout(self, x0: Tensor, U: Tensor) -> Tensor:
+        """Open-loop simulation. x0 (..., n), U (..., N, m) -> X (..., N+1, n)."""
+        xs = [x0]
+        for k in range(U.shape[-2]):
+            xs.append(self.step(xs[-1], U[..., k, :]))
+        return torch.stack(xs, dim=-2)
+
+    # -- Jacobians -----------------------------------------------------------------------
+    def step_jacobians(
+        self, x: Tensor, u: Tensor, x_next: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """Jacobians at (x, u) pairs with equal leading dims: (..., n, n), (..., n, m).
+
+        ``x_next = step(x, u)`` may be passed when known (implicit methods use it).
+        """
+        if self._jacobian_fn is not None:
+            return self._jacobian_fn(x, u)
+        return autograd_jacobians(self.step, x, u)
+
+    def linearize(self, X: Tensor, U: Tensor) -> tuple[Tensor, Tensor]:
+        """A_k = dF/dx, B_k = dF/du at every (x_k, u_k), all steps in one batched call.
+
+        X (..., N+1, n) (a trajectory, whose x_{k+1} implicit methods reuse) or (..., N, n);
+        U (..., N, m).  Returns A (..., N, n, n), B (..., N, n, m).
+        """
+        N = U.shape[-2]
+        if X.shape[-2] not in (N, N + 1):
+            raise ValueError(
+                f"X must have N or N+1 = {N} or {N + 1} time steps to match U, "
+                f"got X {tuple(X.shape)} and U {tuple(U.shape)}"
+            )
+        x_next = X[..., 1:, :] if X.shape[-2] == N + 1 else None
+        return self.step_jacobians(X[..., :N, :], U, x_next)
+
+    def extra_repr(self) -> str:
+        return f"state_dim={self.state_dim}, control_dim={self.control_dim}"
+
+
+class DiscretizedSystem(DiscreteDynamics):
+    """A continuous-time system stepped by explicit Euler, RK4 or backward Euler.
+
+    Backward Euler solves x⁺ − x − dt·f(x⁺, u) = 0 by batched Newton with Levenberg–Marquardt
+    damping; its Jacobians follow from the implicit-function theorem at the solution:
+    dx⁺/dx = (I − dt f_x(x⁺, u))⁻¹, dx⁺/du = (I − dt f_x(x⁺, u))⁻¹ dt f_u(x⁺, u).
+    A member whose Newton solve does not converge gets a NaN state (the solver then reports it
+    as diverged).
+    """
+
+    def __init__(
+        self,
+        system: nn.Module,
+        dt: float,
+        method: str = "rk4",
+        *,
+        newton_tol: float = 1e-12,
+        newton_max_iter: int = 50,
+    ):
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        for attr in ("state_dim", "control_dim"):
+            if not hasattr(system, attr):
+                raise ValueError(f"system must have attribute {attr!r} (a ControlSystem)")
+        super().__init__(state_dim=system.state_dim, control_dim=system.control_dim)
+        self.system = system
+        self.dt = check_positive(dt, "dt")
+        self.method = method
+        self.newton_tol = float(newton_tol)
+        self.newton_max_iter = int(newton_max_iter)
+
+    def extra_repr(self) -> str:
+        return f"dt={self.dt}, method={self.method!r}"
+
+    def _fjac(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        return self.system.jacobians(x, u)
+
+    # -- steps ---------------------------------------------------------------------------
+    def step(self, x: Tensor, u: Tensor) -> Tensor:
+        f, dt = self.system, self.dt
+        if self.method == "euler":
+            return x + dt * f(x, u)
+        if self.method == "rk4":
+            k1 = f(x, u)
+            k2 = f(x + 0.5 * dt * k1, u)
+            k3 = f(x + 0.5 * dt * k2, u)
+            k4 = f(x + dt * k3, u)
+            return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return self._implicit_step(x, u)
+
+    def _implicit_step(self, x: Tensor, u: Tensor) -> Tensor:
+        """Backward Euler by Levenberg–Marquardt on r(y) = y − x − dt f(y, u), batched."""
+        f, dt = self.system, self.dt
+        lead, n = x.shape[:-1], x.shape[-1]
+        x = x.reshape(-1, n)
+        u = u.reshape(-1, u.shape[-1])
+        eye = torch.eye(n, dtype=x.dtype, device=x.device)
+        y = x + dt * f(x, u)  # explicit Euler predictor
+        r = y - x - dt * f(y, u)
+        rnorm = r.square().sum(-1)
+        lam = torch.zeros_like(rnorm)
+        scale = 1.0 + x.abs().amax(-1)
+        for _ in range(self.newton_max_iter):
+            done = r.abs().amax(-1) <= self.newton_tol * scale
+            if bool(done.all()):
+                break
+            fx, _ = self._fjac(y, u)
+            J = eye - dt * fx
+            JT = J.mT
+            H = JT @ J + lam[:, None, None] * eye
+            delta = -torch.linalg.solve(H, (JT @ r[..., None]))[..., 0]
+            y_try = y + delta
+            r_try = y_try - x - dt * f(y_try, u)
+            n_try = r_try.square().sum(-1)
+            better = (n_try < rnorm) & ~done & torch.isfinite(n_try)
+            y = torch.where(better[:, None], y_try, y)
+            r = torch.where(better[:, None], r_try, r)
+            rnorm = torch.where(better, n_try, rnorm)
+            lam = torch.where(better, lam * 0.1, torch.clamp(lam * 10.0, min=1e-10))
+        failed = ~(r.abs().amax(-1) <= self.newton_tol * scale * 10.0)
+        y = torch.where(failed[:, None], torch.full_like(y, float("nan")), y)
+        return y.reshape(*lead, n)
+
+    # -- Jacobians -----------------------------------------------------------------------
+    def step_jacobians(
+        self, x: Tensor, u: Tensor, x_next: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        dt, n = self.dt, self.state_dim
+        eye = torch.eye(n, dtype=x.dtype, device=x.device)
+        if self.method == "euler":
+            fx, fu = self._fjac(x, u)
+            return eye + dt * fx, dt * fu
+        if self.method == "rk4":
+            if getattr(self.system, "analytic_jacobians", False):
+                return self._rk4_chain_jacobians(x, u)
+            return autograd_jacobians(self.step, x, u)
+        if x_next is None:
+            x_next = self._implicit_step(x, u)
+        fx, fu = self._fjac(x_next, u)
+        J = eye - dt * fx
+        AB = torch.linalg.solve(J, torch.cat([eye.expand_as(J), dt * fu], dim=-1))
+        return AB[..., :n], AB[..., n:]
+
+    def _rk4_chain_jacobians(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """Chain rule through the four RK4 stages with the system's analytic Jacobians."""
+        f, dt = self.system, self.dt
+        eye = torch.eye(self.state_dim, dtype=x.dtype, device=x.device)
+        dAx, dAu = torch.zeros_like(eye).expand(*x.shape[:-1], -1, -1), None
+        k_sum_x, k_sum_u = 0.0, 0.0
+        xi, k_prev = x, None
+        for c, w in ((0.0, 1.0), (0.5, 2.0), (0.5, 2.0), (1.0, 1.0)):
+            if k_prev is not None:
+                xi = x + c * dt * k_prev
+            fx, fu = self._fjac(xi, u)
+            # d(stage input)/dx = I + c dt dk_prev/dx, likewise for u
+            sx = eye + c * dt * dAx
+            dkx = fx @ sx
+            dku = fu if dAu is None else fx @ (c * dt * dAu) + fu
+            k_sum_x = k_sum_x + w * dkx
+            k_sum_u = k_sum_u + w * dku
+            dAx, dAu = dkx, dku
+            k_prev = f(xi, u)
+        return eye + (dt / 6.0) * k_sum_x, (dt / 6.0) * k_sum_u
+
+
+def discretize(system: nn.Module, dt: float, method: str = "rk4", **kwargs) -> DiscretizedSystem:
+    """Discrete-time dynamics of a continuous system; ``method`` in euler, rk4, backward_euler."""
+    return DiscretizedSystem(system, dt, method, **kwargs)

@@ -1,0 +1,143 @@
+"""The Riccati step shared by LQR and iLQR, and finite-horizon discrete LQR (Theorem 2.3.1).
+
+Shapes: S (..., n, n), s (..., n) value Hessian and gradient; A (..., n, n), B (..., n, m);
+K (..., m, n), k (..., m).  All quantities refer to the half cost J/2 (the scale the thesis's
+S_k, v_k live on); gains do not depend on that scale.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from torch_ilqr._validation import as_tensor, check_psd
+
+
+@dataclass(frozen=True)
+class RiccatiStep:
+    S: Tensor   # (..., n, n) value Hessian at step k (thesis S_k)
+    s: Tensor   # (..., n)    value gradient at step k (thesis v_k)
+    K: Tensor   # (..., m, n) feedback gain: u = ū + k + K (x − x̄)
+    k: Tensor   # (..., m)    feed-forward
+    d1: Tensor  # (...)       kᵀ Q_u      (first-order model decrease)
+    d2: Tensor  # (...)       kᵀ Q_uu k   (second-order term)
+    ok: Tensor  # (...) bool  Q_uu (+ shift) was positive definite
+
+
+def riccati_step(
+    S: Tensor,
+    s: Tensor,
+    A: Tensor,
+    B: Tensor,
+    Q: Tensor,
+    R: Tensor,
+    qx: Tensor,
+    ru: Tensor,
+    mu: Tensor | None = None,
+) -> RiccatiStep:
+    """One backward step of the Q-function recursion (thesis eqs. 2.16-2.19).
+
+    qx = Q (x_k − x*_r) and ru = R u_k are the running cost's gradients at the nominal point.
+    ``mu`` (...,) is a relative Levenberg–Marquardt shift: Q_uu + mu · (tr Q_uu / m) · I.
+    With mu = 0: K = −(BᵀSB + R)⁻¹ BᵀSA (thesis −K), k = −K_v v − K_u u, S_k and v_k as
+    eqs. (2.17)-(2.18). With mu > 0 the value update is the one consistent with the shifted
+    gains (Tassa, Erez & Todorov 2012, eq. 11).
+    """
+    BtS = B.mT @ S
+    Quu = R + BtS @ B
+    Qux = BtS @ A
+    Qu = ru + (B.mT @ s.unsqueeze(-1)).squeeze(-1)
+    Qx = qx + (A.mT @ s.unsqueeze(-1)).squeeze(-1)
+    Qxx = Q + A.mT @ S @ A
+    Quu_reg = Quu
+    if mu is not None:
+        m = Quu.shape[-1]
+        shift = mu * Quu.diagonal(dim1=-2, dim2=-1).sum(-1) / m
+        Quu_reg = Quu + shift[..., None, None] * torch.eye(m, dtype=Quu.dtype, device=Quu.device)
+    L, info = torch.linalg.cholesky_ex(Quu_reg)
+    sol = -torch.cholesky_solve(torch.cat([Qu.unsqueeze(-1), Qux], dim=-1), L)
+    k, K = sol[..., 0], sol[..., 1:]
+    Quu_k = (Quu @ k.unsqueeze(-1)).squeeze(-1)
+    S_new = Qxx + K.mT @ (Quu @ K + Qux) + Qux.mT @ K
+    S_new = 0.5 * (S_new + S_new.mT)
+    s_new = Qx + (K.mT @ (Quu_k + Qu).unsqueeze(-1)).squeeze(-1) + (
+        Qux.mT @ k.unsqueeze(-1)
+    ).squeeze(-1)
+    d1 = (k * Qu).sum(-1)
+    d2 = (k * Quu_k).sum(-1)
+    return RiccatiStep(S_new, s_new, K, k, d1, d2, info == 0)
+
+
+@dataclass(frozen=True)
+class LQRSolution:
+    """Finite-horizon LQR: u_k = −K_k x_k.  K (..., N, m, n), P (..., N+1, n, n)."""
+
+    K: Tensor
+    P: Tensor
+    A: Tensor
+    B: Tensor
+
+    def rollout(self, x0: Tensor) -> tuple[Tensor, Tensor]:
+        """Closed loop from x0 (..., n): X (..., N+1, n), U (..., N, m)."""
+        N = self.K.shape[-3]
+        xs, us = [x0], []
+        for k in range(N):
+            u = -(self.K[..., k, :, :] @ xs[-1].unsqueeze(-1)).squeeze(-1)
+            A, B = _at(self.A, k), _at(self.B, k)
+            xs.append((A @ xs[-1].unsqueeze(-1) + B @ u.unsqueeze(-1)).squeeze(-1))
+            us.append(u)
+        return torch.stack(xs, -2), torch.stack(us, -2)
+
+    def cost(self, x0: Tensor) -> Tensor:
+        """Optimal cost x0ᵀ P_0 x0 of eq. (2.2) with zero target. x0 (..., n) -> (...)."""
+        return (x0 * (self.P[..., 0, :, :] @ x0.unsqueeze(-1)).squeeze(-1)).sum(-1)
+
+
+def _at(M: Tensor, k: int) -> Tensor:
+    return M if M.ndim == 2 else M[..., k, :, :]
+
+
+def lqr(A, B, Q, R, Qf, N: int) -> LQRSolution:
+    """Finite-horizon discrete LQR for x_{k+1} = A_k x_k + B_k u_k and cost (2.2), target 0.
+
+    A (n, n) or (..., N, n, n); B (n, m) or (..., N, n, m); Q, Qf (n, n) PSD; R (m, m) PD.
+    Recursion: P_N = Q_f, K_k = (BᵀP_{k+1}B + R)⁻¹ BᵀP_{k+1}A, P_k = Q + AᵀP_{k+1}(A − B K_k).
+    Theorem 2.3.1 as printed adds Q to P_{k+1} inside the gain and leaves it out of P_k: that
+    is the same recursion for a cost whose state term runs over k = 1..N instead of 0..N−1
+    (it coincides with this one when Q = 0). This function solves eq. (2.2) exactly.
+    """
+    A = as_tensor(A, "A")
+    B = as_tensor(B, "B", dtype=A.dtype)
+    Q = as_tensor(Q, "Q", dtype=A.dtype)
+    R = as_tensor(R, "R", dtype=A.dtype)
+    Qf = as_tensor(Qf, "Qf", dtype=A.dtype)
+    N = int(N)
+    if N < 1:
+        raise ValueError(f"N must be >= 1, got {N}")
+    n, m = A.shape[-1], B.shape[-1]
+    if A.shape[-2] != n or B.shape[-2] != n:
+        raise ValueError(f"A must be (..., n, n) and B (..., n, m), got {tuple(A.shape)}, "
+                         f"{tuple(B.shape)}")
+    for M, name in ((A, "A"), (B, "B")):
+        if M.ndim > 2 and M.shape[-3] != N:
+            raise ValueError(f"{name} per step must have N = {N} steps, got {tuple(M.shape)}")
+    check_psd(Q, "Q", strict=False)
+    check_psd(Qf, "Qf", strict=False)
+    check_psd(R, "R", strict=True)
+    if Q.shape != (n, n) or Qf.shape != (n, n) or R.shape != (m, m):
+        raise ValueError(f"Q, Qf must be ({n}, {n}) and R ({m}, {m}), got {tuple(Q.shape)}, "
+                         f"{tuple(Qf.shape)}, {tuple(R.shape)}")
+    lead = torch.broadcast_shapes(A.shape[:-3] if A.ndim > 2 else (), B.shape[:-3] if B.ndim > 2
+                                  else ())
+    S = Qf.expand(*lead, n, n)
+    s = torch.zeros(*lead, n, dtype=A.dtype, device=A.device)
+    zx, zu = torch.zeros_like(s), torch.zeros(*lead, m, dtype=A.dtype, device=A.device)
+    Ks, Ps = [], [S]
+    for k in reversed(range(N)):
+        step = riccati_step(S, s, _at(A, k), _at(B, k), Q, R, zx, zu)
+        S = step.S
+        Ks.append(-step.K)
+        Ps.append(S)
+    return LQRSolution(torch.stack(Ks[::-1], -3), torch.stack(Ps[::-1], -3), A, B)

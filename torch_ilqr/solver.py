@@ -1,0 +1,310 @@
+"""Batched iterative LQR (Li & Todorov 2004; thesis Algorithm 1).
+
+Shapes: B batch, N horizon, n state, m control.
+  x0 (B, n)   U (B, N, m)   X (B, N+1, n)   A (B, N, n, n)   Bu (B, N, n, m)   K (B, N, m, n)
+Loops run over time only; every member has its own convergence test, step size and
+regularization, and members that stopped cost no further work.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from torch_ilqr._validation import as_tensor, check_finite
+from torch_ilqr.cost import QuadraticCost
+from torch_ilqr.dynamics import DiscreteDynamics
+from torch_ilqr.lqr import riccati_step
+from torch_ilqr.result import ILQRResult, Status
+
+DEFAULT_ALPHAS = tuple(0.5**i for i in range(10))
+
+
+@dataclass(frozen=True)
+class BackwardPass:
+    K: Tensor   # (B, N, m, n)
+    k: Tensor   # (B, N, m)
+    d1: Tensor  # (B,) Σ kᵀ Q_u
+    d2: Tensor  # (B,) Σ kᵀ Q_uu k
+    ok: Tensor  # (B,) bool, every Q_uu was positive definite
+    finite: Tensor  # (B,) bool, gains and value function stayed finite
+
+    def expected_change(self, alpha: Tensor | float) -> Tensor:
+        """Model-predicted change of J (full scale) for step size alpha: 2αd1 + α²d2."""
+        return 2.0 * alpha * self.d1 + alpha * alpha * self.d2
+
+
+def backward_pass(
+    A: Tensor, Bu: Tensor, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tensor | None = None
+) -> BackwardPass:
+    """Riccati sweep about (X, U). A (B,N,n,n), Bu (B,N,n,m), X (B,N+1,n), U (B,N,m)."""
+    Bn, N, n = A.shape[0], A.shape[1], A.shape[-1]
+    m = Bu.shape[-1]
+    qx = (X[:, :N] - cost.running_target) @ cost.Q  # Q symmetric: Q (x - x*_r), all steps
+    ru = U @ cost.R
+    S = cost.Qf.expand(Bn, n, n)
+    s = (X[:, N] - cost.target) @ cost.Qf
+    K = X.new_empty(Bn, N, m, n)
+    k = X.new_empty(Bn, N, m)
+    d1 = X.new_zeros(Bn)
+    d2 = X.new_zeros(Bn)
+    ok = torch.ones(Bn, dtype=torch.bool, device=X.device)
+    for t in reversed(range(N)):
+        st = riccati_step(S, s, A[:, t], Bu[:, t], cost.Q, cost.R, qx[:, t], ru[:, t], mu)
+        S, s = st.S, st.s
+        K[:, t], k[:, t] = st.K, st.k
+        d1 += st.d1
+        d2 += st.d2
+        ok &= st.ok
+    finite = _finite_rows(K, k) & torch.isfinite(d1 + d2)
+    return BackwardPass(K, k, d1, d2, ok & finite, finite)
+
+
+def forward_pass(
+    dynamics: DiscreteDynamics, X: Tensor, U: Tensor, K: Tensor, k: Tensor, alpha: Tensor | float
+) -> tuple[Tensor, Tensor]:
+    """Roll out u_t = U_t + α k_t + K_t (x_t − X_t) from X_0. alpha float or (B,)."""
+    if isinstance(alpha, Tensor):
+        alpha = alpha[:, None]
+    Xn = torch.empty_like(X)
+    Un = torch.empty_like(U)
+    x = X[:, 0]
+    Xn[:, 0] = x
+    for t in range(U.shape[1]):
+        u = U[:, t] + alpha * k[:, t] + (K[:, t] @ (x - X[:, t]).unsqueeze(-1)).squeeze(-1)
+        x = dynamics.step(x, u)
+        Un[:, t] = u
+        Xn[:, t + 1] = x
+    return Xn, Un
+
+
+def _rows(idx: Tensor, *tensors: Tensor) -> tuple[Tensor, ...]:
+    return tuple(t.index_select(0, idx) for t in tensors)
+
+
+def _finite_rows(*tensors: Tensor) -> Tensor:
+    ok = torch.ones(tensors[0].shape[0], dtype=torch.bool, device=tensors[0].device)
+    for t in tensors:
+        ok &= torch.isfinite(t.reshape(t.shape[0], -1)).all(-1)
+    return ok
+
+
+class ILQR(nn.Module):
+    """Iterative LQR on ``dynamics`` for a ``QuadraticCost``, batched over problems.
+
+    With ``line_search=False`` and ``regularization=0`` this is exactly the thesis's
+    Algorithm 1 (eqs. 2.16-2.19): full steps, cost increases accepted, stop when
+    |J_old − J| / J_old <= tol.  Typos of the printed listing, corrected here:
+      * eq. (2.5) reads B_k δx_k; it is B_k δu_k;
+      * the forward pass sets δx_{k+1} = x^old_{k+1} − x_{k+1}; it is x_{k+1} − x^old_{k+1}
+        (with the printed sign the feedback term pushes away from the nominal trajectory);
+      * the cost update J = x_Nᵀ Q_f x_N drops the target: it is (x_N − x*)ᵀ Q_f (x_N − x*);
+      * J is never computed before the loop, and with J_old = ∞ the first test is ∞/∞: the
+        first comparison must be against the cost of the initial trajectory;
+      * K, K_v, K_u are used per step in the forward pass but stored as one matrix, and the
+        loops run over i while the body uses k;
+      * (2.8) is the costate equation the text calls (2.7).
+    With ``line_search=True`` each member backtracks over ``alphas`` until the decrease is at
+    least ``armijo`` times the model's expected decrease (so a cost increase is never
+    accepted), and a Levenberg–Marquardt shift on Q_uu (relative to tr Q_uu / m) rises by
+    ``reg_factor`` after a failed step and falls after a successful one.
+    """
+
+    def __init__(
+        self,
+        dynamics: DiscreteDynamics,
+        cost: QuadraticCost,
+        tol: float = 1e-6,
+        max_iter: int = 500,
+        line_search: bool = False,
+        regularization: float = 0.0,
+        *,
+        alphas: Sequence[float] = DEFAULT_ALPHAS,
+        armijo: float = 1e-4,
+        reg_factor: float = 10.0,
+        reg_min: float = 1e-8,
+        reg_max: float = 1e8,
+        logger=None,
+        progress: bool = False,
+    ):
+        super().__init__()
+        for attr in ("state_dim", "control_dim", "step", "linearize"):
+            if not hasattr(dynamics, attr):
+                raise ValueError(f"dynamics must be a DiscreteDynamics (missing {attr!r})")
+        if not isinstance(cost, QuadraticCost):
+            raise ValueError(f"cost must be a QuadraticCost, got {type(cost).__name__}")
+        if (cost.state_dim, cost.control_dim) != (dynamics.state_dim, dynamics.control_dim):
+            raise ValueError(
+                f"cost is for n={cost.state_dim}, m={cost.control_dim} but dynamics has "
+                f"n={dynamics.state_dim}, m={dynamics.control_dim}"
+            )
+        if not tol >= 0:
+            raise ValueError(f"tol must be >= 0, got {tol}")
+        if int(max_iter) < 1:
+            raise ValueError(f"max_iter must be >= 1, got {max_iter}")
+        if not regularization >= 0:
+            raise ValueError(f"regularization must be >= 0, got {regularization}")
+        alphas = tuple(float(a) for a in alphas)
+        if not alphas or any(not 0 < a <= 1 for a in alphas):
+            raise ValueError(f"alphas must be a non-empty sequence in (0, 1], got {alphas}")
+        self.dynamics = dynamics
+        self.cost = cost
+        self.tol = float(tol)
+        self.max_iter = int(max_iter)
+        self.line_search = bool(line_search)
+        self.regularization = float(regularization)
+        self.alphas = alphas
+        self.armijo = float(armijo)
+        self.reg_factor = float(reg_factor)
+        self.reg_min = float(reg_min)
+        self.reg_max = float(reg_max)
+        self.logger = logger
+        self.progress = progress
+
+    def extra_repr(self) -> str:
+        return (f"tol={self.tol}, max_iter={self.max_iter}, line_search={self.line_search}, "
+                f"regularization={self.regularization}")
+
+    # -- input handling --------------------------------------------------------------------
+    def _batch_inputs(self, x0, U0) -> tuple[Tensor, Tensor, bool]:
+        n, m = self.dynamics.state_dim, self.dynamics.control_dim
+        x0 = as_tensor(x0, "x0")
+        U0 = as_tensor(U0, "U0", dtype=x0.dtype)
+        if U0.device != x0.device:
+            raise ValueError(f"x0 and U0 must be on one device, got {x0.device} and {U0.device}")
+        if x0.ndim not in (1, 2) or x0.shape[-1] != n:
+            raise ValueError(f"x0 must have shape ({n},) or (B, {n}), got {tuple(x0.shape)}")
+        if U0.ndim not in (2, 3) or U0.shape[-1] != m or U0.shape[-2] < 1:
+            raise ValueError(f"U0 must have shape (N, {m}) or (B, N, {m}), got {tuple(U0.shape)}")
+        check_finite(x0, "x0")
+        check_finite(U0, "U0")
+        unbatched = x0.ndim == 1 and U0.ndim == 2
+        x0 = x0.reshape(-1, n)
+        U0 = U0.reshape(-1, *U0.shape[-2:])
+        B = max(x0.shape[0], U0.shape[0])
+        if x0.shape[0] not in (1, B) or U0.shape[0] not in (1, B):
+            raise ValueError(
+                f"x0 and U0 batch sizes differ: x0 {tuple(x0.shape)}, U0 {tuple(U0.shape)}"
+            )
+        return x0.expand(B, n).contiguous(), U0.expand(B, *U0.shape[1:]).contiguous(), unbatched
+
+    # -- the algorithm ---------------------------------------------------------------------
+    @torch.no_grad()
+    def solve(self, x0, U0, *, logger=None, progress: bool | None = None) -> ILQRResult:
+        """Solve from x0 (n,) or (B, n) with initial controls U0 (N, m) or (B, N, m)."""
+        start = time.perf_counter()
+        x0, U, unbatched = self._batch_inputs(x0, U0)
+        logger = self.logger if logger is None else logger
+        progress = self.progress if progress is None else progress
+        dyn, cost = self.dynamics, self.cost.like(x0)
+        Bt = x0.shape[0]
+        X = dyn.rollout(x0, U)
+        J = cost.evaluate(X, U)
+        status = torch.full((Bt,), int(Status.RUNNING), dtype=torch.long, device=x0.device)
+        status[~_finite_rows(X, J)] = int(Status.DIVERGED)
+        iters = torch.zeros(Bt, dtype=torch.long, device=x0.device)
+        mu = torch.full((Bt,), self.regularization, dtype=x0.dtype, device=x0.device)
+        K = X.new_zeros(Bt, U.shape[1], U.shape[2], X.shape[2])
+        k = torch.zeros_like(U)
+        history = [J.clone()]
+        bar = _progress_bar(self.max_iter, progress)
+        for it in range(1, self.max_iter + 1):
+            idx = (status == int(Status.RUNNING)).nonzero().squeeze(1)
+            if idx.numel() == 0:
+                break
+            full = idx.numel() == Bt
+            Xa, Ua, Ja, mua = (X, U, J, mu) if full else _rows(idx, X, U, J, mu)
+            A, Bu = dyn.linearize(Xa, Ua)
+            use_mu = self.line_search or self.regularization > 0
+            bw = backward_pass(A, Bu, Xa, Ua, cost, mua if use_mu else None)
+            if self.line_search:
+                Xn, Un, Jn, st, mua = self._line_search(cost, Xa, Ua, Ja, bw, mua)
+            else:
+                Xn, Un, Jn, st = self._full_step(cost, Xa, Ua, Ja, bw)
+            if full:
+                X, U, J, status, mu = Xn, Un, Jn, st, mua
+                K, k = bw.K, bw.k
+            else:
+                X[idx], U[idx], J[idx], status[idx], mu[idx] = Xn, Un, Jn, st, mua
+                K[idx], k[idx] = bw.K, bw.k
+            iters[idx] += 1
+            history.append(J.clone())
+            if logger is not None:
+                logger.on_iteration(it, J, {"active": idx.numel(), "mu": mu})
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(J_min=float(J.min()), active=int(idx.numel()))
+        if bar is not None:
+            bar.close()
+        status[status == int(Status.RUNNING)] = int(Status.MAX_ITER)
+        result = ILQRResult(
+            X=X, U=U, cost=J, iterations=iters, converged=status == int(Status.CONVERGED),
+            cost_history=torch.stack(history), K=K, k=k, status=status,
+            wall_time=time.perf_counter() - start,
+        )
+        if logger is not None:
+            logger.on_finish(result)
+        return result.squeeze_batch() if unbatched else result
+
+    def forward(self, x0, U0) -> ILQRResult:
+        return self.solve(x0, U0)
+
+    def _converged(self, J_old: Tensor, J_new: Tensor) -> Tensor:
+        return (J_old - J_new).abs() <= self.tol * J_old.abs()
+
+    def _full_step(self, cost, X, U, J, bw):
+        """Algorithm 1: accept the full step; a non-finite rollout stops the member."""
+        Xn, Un = forward_pass(self.dynamics, X, U, bw.K, bw.k, 1.0)
+        Jn = cost.evaluate(Xn, Un)
+        good = _finite_rows(Xn, Jn) & bw.ok
+        status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
+        status[~bw.ok] = int(Status.NOT_POSITIVE_DEFINITE)
+        status[~_finite_rows(Xn, Jn) | ~bw.finite] = int(Status.DIVERGED)
+        status[good & self._converged(J, Jn)] = int(Status.CONVERGED)
+        g = good[:, None]
+        Xn = torch.where(g[:, :, None], Xn, X)
+        Un = torch.where(g[:, :, None], Un, U)
+        return Xn, Un, torch.where(good, Jn, J), status
+
+    def _line_search(self, cost, X, U, J, bw, mu):
+        """Backtracking per member; then the Levenberg–Marquardt update of mu."""
+        Xn, Un, Jn = X.clone(), U.clone(), J.clone()
+        accepted = torch.zeros_like(J, dtype=torch.bool)
+        for alpha in self.alphas:
+            trial = (~accepted & bw.ok).nonzero().squeeze(1)
+            if trial.numel() == 0:
+                break
+            Xs, Us, Ks, ks = _rows(trial, X, U, bw.K, bw.k)
+            Xt, Ut = forward_pass(self.dynamics, Xs, Us, Ks, ks, alpha)
+            Jt = cost.evaluate(Xt, Ut)
+            expected = 2.0 * alpha * bw.d1[trial] + alpha * alpha * bw.d2[trial]
+            Jo = J[trial]
+            good = _finite_rows(Xt, Jt) & (Jt < Jo) & (Jt - Jo <= self.armijo * expected)
+            win = trial[good]
+            Xn[win], Un[win], Jn[win] = Xt[good], Ut[good], Jt[good]
+            accepted[win] = True
+        status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
+        status[accepted & self._converged(J, Jn)] = int(Status.CONVERGED)
+        # no decrease found although the model predicts one below tol: numerically stationary
+        stationary = ~accepted & bw.ok & (-bw.expected_change(1.0) <= self.tol * J.abs())
+        status[stationary] = int(Status.CONVERGED)
+        raise_mu = ~accepted & ~stationary
+        mu_up = torch.clamp(mu * self.reg_factor, min=self.reg_min)
+        mu_down = mu / self.reg_factor
+        mu_down = torch.where(mu_down < self.reg_min, torch.zeros_like(mu), mu_down)
+        mu = torch.where(raise_mu, mu_up, mu_down)
+        status[raise_mu & (mu > self.reg_max)] = int(Status.LINE_SEARCH_FAILED)
+        status[~bw.finite] = int(Status.DIVERGED)
+        return Xn, Un, Jn, status, mu
+
+
+def _progress_bar(total: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc="iLQR", disable=None, leave=False)
