@@ -25,7 +25,9 @@ def as_tensor(value, name: str, *, dtype=None, device=None) -> Tensor:
 
 def check_shape(t: Tensor, name: str, expected: tuple) -> None:
     """``expected`` holds ints or None (any size); the number of dims must match."""
-    ok = t.ndim == len(expected) and all(e is None or e == s for e, s in zip(expected, t.shape, strict=False))
+    ok = t.ndim == len(expected) and all(
+        e is None or e == s for e, s in zip(expected, t.shape, strict=False)
+    )
     if not ok:
         shown = tuple("*" if e is None else e for e in expected)
         raise ValueError(f"{name} must have shape {shown}, got {tuple(t.shape)}")
