@@ -1,0 +1,267 @@
+"""Quadratic-in-state systems, xdot = A x + G (x ⊗ x) + B u, y = C x (thesis eqs. 4.10-4.13).
+
+Shapes: n state, m control, p output, r reduced order; x (..., n), u (..., m).
+Kronecker convention of the thesis: x ⊗ x = [x¹x; ...; xⁿx], so the (n, n²) matrix G and the
+(n, n, n) tensor G3 = G.reshape(n, n, n) satisfy (G (x ⊗ x))_i = Σ_jk G3[i, j, k] x_j x_k.
+
+The quadratic term is a ``QuadraticTerm`` module: a dense (n, n, n) tensor, or a structured
+operator (``PeriodicStencilTerm``, used by Burgers).  No code path here forms the (n, n²)
+Kronecker matrix or V ⊗ V; ``kron_matrix()`` exists only as an export for tests.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from torch_ilqr._validation import as_tensor, check_finite, check_shape
+from torch_ilqr.systems.base import ControlSystem
+
+
+def _matrix(value, name: str, expected: tuple, dtype, device) -> Tensor:
+    t = as_tensor(value, name, dtype=dtype, device=device)
+    check_shape(t, name, expected)
+    check_finite(t, name)
+    return t
+
+
+class QuadraticTerm(nn.Module):
+    """q(x) = G (x ⊗ x) of an n-state system, with its Jacobian and its projection.
+
+    Subclasses implement ``forward`` (..., n) -> (..., n), ``jacobian`` (..., n) -> (..., n, n)
+    = G (x ⊗ I + I ⊗ x), ``project`` and ``dense``.
+    """
+
+    def __init__(self, state_dim: int):
+        super().__init__()
+        self.state_dim = int(state_dim)
+
+    def jacobian(self, x: Tensor) -> Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def project(self, V: Tensor, W: Tensor) -> Tensor:  # pragma: no cover - abstract
+        """G_r = Wᵀ G (V ⊗ V) as an (r, r, r) tensor.  V, W (n, r)."""
+        raise NotImplementedError
+
+    def dense(self) -> Tensor:  # pragma: no cover - abstract
+        """G3 (n, n, n), for small-n tests and export."""
+        raise NotImplementedError
+
+    def kron_matrix(self) -> Tensor:
+        """The thesis's G (n, n²).  Export only: never used by forward or jacobians."""
+        n = self.state_dim
+        return self.dense().reshape(n, n * n)
+
+    def extra_repr(self) -> str:
+        return f"state_dim={self.state_dim}"
+
+
+class DenseQuadraticTerm(QuadraticTerm):
+    """q(x)_i = Σ_jk G3[i, j, k] x_j x_k with a dense buffer ``G3`` (n, n, n).
+
+    Only the part of G3 symmetric in (j, k) affects q; G3 is kept as given.
+    """
+
+    def __init__(self, G3: Tensor):
+        super().__init__(G3.shape[0])
+        self.register_buffer("G3", G3)
+
+    def forward(self, x: Tensor) -> Tensor:
+        Gx = torch.einsum("ijk,...k->...ij", self.G3, x)
+        return (Gx @ x.unsqueeze(-1)).squeeze(-1)
+
+    def jacobian(self, x: Tensor) -> Tensor:
+        G3 = self.G3
+        return torch.einsum("ijk,...k->...ij", G3, x) + torch.einsum("ikj,...k->...ij", G3, x)
+
+    def project(self, V: Tensor, W: Tensor) -> Tensor:
+        t = torch.einsum("ijk,kc->ijc", self.G3, V)  # O(n³ r); never V ⊗ V
+        t = torch.einsum("ijc,jb->ibc", t, V)
+        return torch.einsum("ia,ibc->abc", W, t)
+
+    def dense(self) -> Tensor:
+        return self.G3
+
+
+_SHIFTS = (-1, 0, 1)
+
+
+def _neighbours(x: Tensor, dim: int) -> Tensor:
+    """Stack of x_{i+s}, s = -1, 0, 1, along a new dim 0 (periodic in ``dim``)."""
+    return torch.stack([torch.roll(x, -s, dims=dim) for s in _SHIFTS])
+
+
+class PeriodicStencilTerm(QuadraticTerm):
+    """q(x) = L N(x, x) with a periodic 3-point stencil bilinear form N and a dense L (n, n).
+
+    N(x, y)_i = Σ_{s,t ∈ {-1,0,1}} T[s, t] x_{i+s} y_{i+t} (indices mod n), ``stencil`` T (3, 3)
+    indexed [s+1, t+1]; ``left`` L (n, n) (Burgers: M⁻¹).  Cost: forward O(n²) (one matvec),
+    jacobian O(n²) per sample (L times a cyclic tridiagonal matrix), project O(n² r + n r³).
+    """
+
+    def __init__(self, stencil: Tensor, left: Tensor):
+        super().__init__(left.shape[0])
+        if self.state_dim < 3:
+            raise ValueError(f"left must be (n, n) with n >= 3, got {tuple(left.shape)}")
+        self.register_buffer("stencil", stencil)
+        self.register_buffer("left", left)
+
+    def stencil_form(self, x: Tensor) -> Tensor:
+        """N(x, x) (..., n), before the left factor."""
+        X = _neighbours(x, -1)  # (3, ..., n)
+        return torch.einsum("st,s...i,t...i->...i", self.stencil, X, X)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.stencil_form(x) @ self.left.mT
+
+    def jacobian(self, x: Tensor) -> Tensor:
+        # J_N[i, i+s] = d_s[i] = Σ_t (T + Tᵀ)[s, t] x_{i+t}; column j of L J_N is
+        # Σ_s L[:, j-s] d_s[j-s].
+        T = self.stencil + self.stencil.mT
+        d = torch.einsum("st,t...i->s...i", T, _neighbours(x, -1))
+        out = 0
+        for k, s in enumerate(_SHIFTS):
+            col = torch.roll(d[k], s, dims=-1).unsqueeze(-2)  # (..., 1, n)
+            out = out + torch.roll(self.left, s, dims=1) * col
+        return out
+
+    def project(self, V: Tensor, W: Tensor) -> Tensor:
+        Wt = self.left.mT @ W  # (n, r)
+        Y = _neighbours(V, 0)  # (3, n, r): V[i+s, b]
+        Z = torch.einsum("st,tic->sic", self.stencil, Y)
+        return torch.einsum("ia,sib,sic->abc", Wt, Y, Z)
+
+    def stencil_dense(self) -> Tensor:
+        """N3 (n, n, n) with N(x, y)_i = Σ_jk N3[i, j, k] x_j y_k."""
+        n = self.state_dim
+        N3 = self.left.new_zeros(n, n, n)
+        i = torch.arange(n, device=self.left.device)
+        for a, s in enumerate(_SHIFTS):
+            for b, t in enumerate(_SHIFTS):
+                N3[i, (i + s) % n, (i + t) % n] += self.stencil[a, b]
+        return N3
+
+    def dense(self) -> Tensor:
+        return torch.einsum("il,ljk->ijk", self.left, self.stencil_dense())
+
+
+def as_quadratic_term(G, n: int, *, dtype=None, device=None) -> QuadraticTerm:
+    """A QuadraticTerm from G (n, n²), G3 (n, n, n) or a QuadraticTerm (moved to dtype/device)."""
+    if isinstance(G, QuadraticTerm):
+        if G.state_dim != n:
+            raise ValueError(f"G must act on {n} states, got a term with state_dim={G.state_dim}")
+        return G.to(dtype=dtype, device=device)
+    t = as_tensor(G, "G", dtype=dtype, device=device)
+    if t.ndim == 2:
+        check_shape(t, "G", (n, n * n))
+        t = t.reshape(n, n, n)
+    else:
+        check_shape(t, "G", (n, n, n))
+    check_finite(t, "G")
+    return DenseQuadraticTerm(t)
+
+
+class QuadraticSystem(ControlSystem):
+    """xdot = A x + G (x ⊗ x) + B u,  y = C x.
+
+    A (n, n), G: (n, n²) matrix, (n, n, n) tensor or ``QuadraticTerm``, B (n, m), C (p, n) or
+    None for I.  Attributes ``A``, ``B``, ``C`` are buffers and ``G`` a ``QuadraticTerm``
+    submodule, all in ``dtype`` (float64 by default); ``.to(dtype/device)`` moves them all.
+    Inputs must have the system's dtype and device: ``forward`` raises a ValueError otherwise
+    rather than casting the matrices on every call.
+    """
+
+    analytic_jacobians = True
+
+    def __init__(self, A, G, B, C=None, *, dtype=torch.float64, device=None):
+        A = as_tensor(A, "A", dtype=dtype, device=device)
+        if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] < 1:
+            raise ValueError(f"A must be a square (n, n) matrix, got shape {tuple(A.shape)}")
+        check_finite(A, "A")
+        n = A.shape[0]
+        B = _matrix(B, "B", (n, None), dtype, device)
+        super().__init__(n, B.shape[1])
+        C = torch.eye(n, dtype=A.dtype, device=A.device) if C is None else C
+        C = _matrix(C, "C", (None, n), dtype, device)
+        self.output_dim = C.shape[0]
+        self.register_buffer("A", A)
+        self.register_buffer("B", B)
+        self.register_buffer("C", C)
+        self.G = as_quadratic_term(G, n, dtype=A.dtype, device=A.device)
+
+    def _check_input(self, t: Tensor, name: str, dim: int) -> None:
+        if t.ndim < 1 or t.shape[-1] != dim:
+            raise ValueError(f"{name} must have shape (..., {dim}), got {tuple(t.shape)}")
+        if t.dtype != self.A.dtype or t.device != self.A.device:
+            raise ValueError(
+                f"{name} is {t.dtype} on {t.device} but the system is {self.A.dtype} on "
+                f"{self.A.device}; convert {name} or call system.to(...)"
+            )
+
+    def forward(self, x: Tensor, u: Tensor) -> Tensor:
+        """xdot (..., n) from x (..., n), u (..., m); leading dims broadcast."""
+        self._check_input(x, "x", self.state_dim)
+        self._check_input(u, "u", self.control_dim)
+        return x @ self.A.mT + self.G(x) + u @ self.B.mT
+
+    def jacobians(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """f_x = A + G (x ⊗ I + I ⊗ x) (..., n, n) and f_u = B expanded to (..., n, m)."""
+        self._check_input(x, "x", self.state_dim)
+        self._check_input(u, "u", self.control_dim)
+        lead = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        fx = self.A + self.G.jacobian(x)
+        return fx.expand(*lead, *self.A.shape), self.B.expand(*lead, *self.B.shape)
+
+    def output(self, x: Tensor) -> Tensor:
+        """y = C x (..., p) from x (..., n)."""
+        self._check_input(x, "x", self.state_dim)
+        return x @ self.C.mT
+
+    def project(self, projection, *, biorth_tol: float | None = 1e-8) -> ReducedQuadraticSystem:
+        """Petrov-Galerkin ROM: A_r = Wᵀ A V, G_r = Wᵀ G (V ⊗ V), B_r = Wᵀ B, C_r = C V.
+
+        ``projection`` has ``V`` and ``W`` (n, r) (arrays or tensors).  Raises a ValueError if
+        max |WᵀV - I| > biorth_tol (None skips the check).
+        """
+        V, W = (self._basis(getattr(projection, k, None), k) for k in ("V", "W"))
+        if V.shape != W.shape:
+            raise ValueError(
+                f"V and W must have equal shapes, got {tuple(V.shape)} and {tuple(W.shape)}"
+            )
+        if biorth_tol is not None:
+            eye = torch.eye(V.shape[1], dtype=V.dtype, device=V.device)
+            err = float((W.mT @ V - eye).abs().max())
+            if err > biorth_tol:
+                raise ValueError(f"W^T V must be I, but max|W^T V - I| = {err:.3g} > {biorth_tol}")
+        return ReducedQuadraticSystem(
+            W.mT @ self.A @ V, self.G.project(V, W), W.mT @ self.B, self.C @ V, V, W,
+            dtype=self.A.dtype, device=self.A.device,
+        )
+
+    def _basis(self, value, name: str) -> Tensor:
+        if value is None:
+            raise ValueError(f"projection must have attributes V and W (n, r); {name} is missing")
+        return _matrix(value, name, (self.state_dim, None), self.A.dtype, self.A.device)
+
+    def extra_repr(self) -> str:
+        return f"{super().extra_repr()}, output_dim={self.output_dim}"
+
+
+class ReducedQuadraticSystem(QuadraticSystem):
+    """A QuadraticSystem of order r obtained by projection, carrying ``V``, ``W`` (n, r)."""
+
+    def __init__(self, A, G, B, C, V, W, *, dtype=torch.float64, device=None):
+        super().__init__(A, G, B, C, dtype=dtype, device=device)
+        r = self.state_dim
+        self.register_buffer("V", _matrix(V, "V", (None, r), self.A.dtype, self.A.device))
+        self.register_buffer("W", _matrix(W, "W", tuple(self.V.shape), self.A.dtype, self.A.device))
+
+    def lift(self, x_r: Tensor) -> Tensor:
+        """V x_r (..., n) from x_r (..., r)."""
+        self._check_input(x_r, "x_r", self.state_dim)
+        return x_r @ self.V.mT
+
+    def restrict(self, x: Tensor) -> Tensor:
+        """Wᵀ x (..., r) from a full state x (..., n), e.g. the ROM's initial state."""
+        self._check_input(x, "x", self.V.shape[0])
+        return x @ self.W
