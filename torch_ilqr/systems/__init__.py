@@ -1,15 +1,29 @@
 """Continuous-time systems (``forward(x, u) -> xdot``) and the discrete toy maps of Sec. 2.4."""
 
 from torch_ilqr.systems.base import ControlSystem, autograd_jacobians
+from torch_ilqr.systems.burgers import Burgers
 from torch_ilqr.systems.pendulum import InvertedPendulum
+from torch_ilqr.systems.quadratic import (
+    DenseQuadraticTerm,
+    PeriodicStencilTerm,
+    QuadraticSystem,
+    QuadraticTerm,
+    ReducedQuadraticSystem,
+)
 from torch_ilqr.systems.toys import LinearStateQuadraticControl, QuadraticStateLinearControl
 from torch_ilqr.systems.two_link_arm import TwoLinkArm
 
 __all__ = [
+    "Burgers",
     "ControlSystem",
+    "DenseQuadraticTerm",
     "InvertedPendulum",
     "LinearStateQuadraticControl",
+    "PeriodicStencilTerm",
     "QuadraticStateLinearControl",
+    "QuadraticSystem",
+    "QuadraticTerm",
+    "ReducedQuadraticSystem",
     "TwoLinkArm",
     "autograd_jacobians",
 ]
