@@ -14,8 +14,10 @@ from tests.conftest import pendulum_problem
     (dict(R=torch.tensor([[1.0, 0.5], [0.0, 1.0]])), "R must be symmetric"),
     (dict(Q=-torch.eye(2)), "Q must be symmetric positive semidefinite"),
     (dict(Qf=torch.tensor([[1.0, 1.0], [0.0, 1.0]])), "Qf must be symmetric"),
-    (dict(Qf=torch.eye(3)), r"Qf must have shape \(2, 2\), got \(3, 3\)"),
-    (dict(target=torch.zeros(3)), r"target must have shape \(2,\), got \(3,\)"),
+    (dict(Qf=torch.eye(3)), r"Qf must have shape \(2, 2\) or \(B, 2, 2\), got \(3, 3\)"),
+    (dict(target=torch.zeros(3)), r"target must have shape \(2,\) or \(B, 2\), got \(3,\)"),
+    (dict(Q=torch.eye(2).expand(3, 2, 2), target=torch.zeros(4, 2)), "share one batch size"),
+    (dict(R=torch.stack([torch.eye(1), -torch.eye(1)])), r"R\[1\] must be symmetric positive"),
     (dict(target=torch.tensor([0.0, math.nan])), "target must be finite"),
     (dict(Q=torch.ones(2, 3)), "Q must be a square matrix"),
 ])

@@ -4,7 +4,8 @@ J = (x_N − x*)ᵀ Q_f (x_N − x*) + Σ_{k=0}^{N−1} (x_k − x*_r)ᵀ Q (x_k
 
 with x* = ``target`` and x*_r = ``running_target`` (default: the same target; the thesis's
 eq. (2.2) uses 0 for the running term, which is ``running_target=0``).
-Shapes: X (..., N+1, n), U (..., N, m) -> J (...).
+Shapes: X (B, N+1, n), U (B, N, m) -> J (B,).  Every matrix and target may be shared, (n, n)
+and (n,), or given per member, (B, n, n) and (B, n): then X's first dim is the member dim.
 """
 
 from __future__ import annotations
@@ -14,39 +15,80 @@ import copy
 import torch
 from torch import Tensor, nn
 
-from torch_ilqr._validation import as_tensor, check_finite, check_psd, check_shape
+from torch_ilqr._validation import as_tensor, check_finite, check_psd
+
+
+def _matrix_arg(value, name: str, size: int, dtype, *, strict: bool) -> Tensor:
+    M = as_tensor(value, name, dtype=dtype)
+    if M.ndim not in (2, 3) or M.shape[-2:] != (size, size):
+        raise ValueError(f"{name} must have shape ({size}, {size}) or (B, {size}, {size}), "
+                         f"got {tuple(M.shape)}")
+    for i, Mi in enumerate(M.reshape(-1, size, size)):
+        check_psd(Mi, name if M.ndim == 2 else f"{name}[{i}]", strict=strict)
+    return M
+
+
+def _vector_arg(value, name: str, n: int, dtype) -> Tensor:
+    v = torch.zeros(n, dtype=dtype) if value is None else as_tensor(value, name, dtype=dtype)
+    if v.ndim == 0:
+        v = v.expand(n).clone()
+    if v.ndim not in (1, 2) or v.shape[-1] != n:
+        raise ValueError(f"{name} must have shape ({n},) or (B, {n}), got {tuple(v.shape)}")
+    check_finite(v, name)
+    return v
+
+
+def _over_time(v: Tensor) -> Tensor:
+    """A per-member (B, n) vector broadcast against (B, N, n); a shared one as is."""
+    return v if v.ndim == 1 else v.unsqueeze(-2)
+
+
+def _apply(dx: Tensor, M: Tensor) -> Tensor:
+    """M dx over the last dim (M symmetric), dx (B, ..., n), M (n, n) or (B, n, n)."""
+    if M.ndim == 3:
+        return (dx.reshape(dx.shape[0], -1, dx.shape[-1]) @ M).reshape(dx.shape)
+    return dx @ M
+
+
+def _quad(dx: Tensor, M: Tensor) -> Tensor:
+    """dxᵀ M dx over the last dim."""
+    return (dx * _apply(dx, M)).sum(-1)
 
 
 class QuadraticCost(nn.Module):
-    """J(X, U) of eq. (2.2). Q, Q_f symmetric PSD (n, n); R symmetric PD (m, m); target (n,)."""
+    """J(X, U) of eq. (2.2). Q, Q_f symmetric PSD; R symmetric PD; shared or per member."""
 
     def __init__(self, Q, R, Qf, target=None, running_target=None):
         super().__init__()
-        Q = as_tensor(Q, "Q")
-        R = as_tensor(R, "R", dtype=Q.dtype)
-        Qf = as_tensor(Qf, "Qf", dtype=Q.dtype)
-        check_psd(Q, "Q", strict=False)
-        check_psd(Qf, "Qf", strict=False)
-        check_psd(R, "R", strict=True)
-        n, m = Q.shape[0], R.shape[0]
-        check_shape(Qf, "Qf", (n, n))
-        target = torch.zeros(n, dtype=Q.dtype) if target is None else as_tensor(target, "target")
-        check_shape(target, "target", (n,))
-        check_finite(target, "target")
-        running = target if running_target is None else as_tensor(running_target, "running_target")
-        if running.ndim == 0:
-            running = running.expand(n).clone()
-        check_shape(running, "running_target", (n,))
-        check_finite(running, "running_target")
-        self.state_dim, self.control_dim = n, m
+        Q0 = as_tensor(Q, "Q")
+        dtype = Q0.dtype
+        if Q0.ndim not in (2, 3) or Q0.shape[-1] != Q0.shape[-2]:
+            raise ValueError(f"Q must be a square matrix (n, n) or (B, n, n), got "
+                             f"{tuple(Q0.shape)}")
+        n = Q0.shape[-1]
+        Q = _matrix_arg(Q0, "Q", n, dtype, strict=False)
+        Qf = _matrix_arg(Qf, "Qf", n, dtype, strict=False)
+        R0 = as_tensor(R, "R", dtype=dtype)
+        m = R0.shape[-1] if R0.ndim >= 1 else 0
+        R = _matrix_arg(R0, "R", max(m, 1), dtype, strict=True)
+        target = _vector_arg(target, "target", n, dtype)
+        running = target if running_target is None else _vector_arg(
+            running_target, "running_target", n, dtype)
+        sizes = {t.shape[0] for t, d in ((Q, 3), (R, 3), (Qf, 3), (target, 2), (running, 2))
+                 if t.ndim == d}
+        if len(sizes) > 1:
+            raise ValueError(f"per-member cost terms must share one batch size, got {sizes}")
+        self.state_dim, self.control_dim = n, R.shape[-1]
+        self.batch_size = sizes.pop() if sizes else None
         self.register_buffer("Q", Q)
         self.register_buffer("R", R)
         self.register_buffer("Qf", Qf)
-        self.register_buffer("target", target.to(Q.dtype))
-        self.register_buffer("running_target", running.to(Q.dtype))
+        self.register_buffer("target", target)
+        self.register_buffer("running_target", running)
 
     def extra_repr(self) -> str:
-        return f"state_dim={self.state_dim}, control_dim={self.control_dim}"
+        per = "" if self.batch_size is None else f", per-member B={self.batch_size}"
+        return f"state_dim={self.state_dim}, control_dim={self.control_dim}{per}"
 
     def like(self, x: Tensor) -> QuadraticCost:
         """This cost with its matrices on x's dtype and device (self when they already are)."""
@@ -54,20 +96,35 @@ class QuadraticCost(nn.Module):
             return self
         return copy.deepcopy(self).to(dtype=x.dtype, device=x.device)
 
+    def select(self, idx: Tensor) -> QuadraticCost:
+        """The cost of members ``idx`` (self when every term is shared)."""
+        if self.batch_size is None:
+            return self
+        new = copy.copy(self)
+        per_member = {"Q": 3, "R": 3, "Qf": 3, "target": 2, "running_target": 2}
+        new._buffers = {k: v.index_select(0, idx) if v.ndim == per_member[k] else v
+                        for k, v in self._buffers.items()}
+        new.batch_size = int(idx.numel())
+        return new
+
     def running(self, X: Tensor, U: Tensor) -> Tensor:
-        """Per-step cost. X (..., N, n), U (..., N, m) -> (..., N)."""
-        dx = X - self.running_target
-        return (dx * (dx @ self.Q)).sum(-1) + (U * (U @ self.R)).sum(-1)
+        """Per-step cost. X (B, N, n), U (B, N, m) -> (B, N)."""
+        return _quad(X - _over_time(self.running_target), self.Q) + _quad(U, self.R)
 
     def terminal(self, x: Tensor) -> Tensor:
-        """x (..., n) -> (...)."""
-        dx = x - self.target
-        return (dx * (dx @ self.Qf)).sum(-1)
+        """x (B, n) -> (B,)."""
+        return _quad(x - self.target, self.Qf)
 
     def evaluate(self, X: Tensor, U: Tensor) -> Tensor:
-        """J per member. X (..., N+1, n), U (..., N, m) -> (...)."""
+        """J per member. X (B, N+1, n), U (B, N, m) -> (B,)."""
         return self.running(X[..., :-1, :], U).sum(-1) + self.terminal(X[..., -1, :])
 
     def forward(self, X: Tensor, U: Tensor) -> Tensor:
         return self.evaluate(X, U)
+
+    def gradients(self, X: Tensor, U: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Half-cost gradients: Q (x_k − x*_r) (B, N, n), R u_k (B, N, m), Q_f (x_N − x*) (B, n)."""
+        N = U.shape[-2]
+        qx = _apply(X[..., :N, :] - _over_time(self.running_target), self.Q)
+        return qx, _apply(U, self.R), _apply(X[..., N, :] - self.target, self.Qf)
 

@@ -8,6 +8,7 @@ A continuous-time system (``forward(x, u) -> xdot``, see ``torch_ilqr.systems``)
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 
 import torch
@@ -58,6 +59,10 @@ class DiscreteDynamics(nn.Module):
 
     def forward(self, x: Tensor, u: Tensor) -> Tensor:
         return self.step(x, u)
+
+    def select(self, idx: Tensor) -> DiscreteDynamics:
+        """The dynamics of batch members ``idx``: self, unless members have their own models."""
+        return self
 
     def rollout(self, x0: Tensor, U: Tensor) -> Tensor:
         """Open-loop simulation. x0 (..., n), U (..., N, m) -> X (..., N+1, n)."""
@@ -131,6 +136,14 @@ class DiscretizedSystem(DiscreteDynamics):
     def extra_repr(self) -> str:
         return f"dt={self.dt}, method={self.method!r}"
 
+    def select(self, idx: Tensor) -> DiscretizedSystem:
+        if not hasattr(self.system, "select"):
+            return self
+        new = copy.copy(self)
+        new._modules = dict(self._modules)
+        new._modules["system"] = self.system.select(idx)
+        return new
+
     def _fjac(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         return self.system.jacobians(x, u)
 
@@ -148,37 +161,34 @@ class DiscretizedSystem(DiscreteDynamics):
         return self._implicit_step(x, u)
 
     def _implicit_step(self, x: Tensor, u: Tensor) -> Tensor:
-        """Backward Euler by Levenberg–Marquardt on r(y) = y − x − dt f(y, u), batched."""
+        """Backward Euler by Levenberg–Marquardt on r(y) = y − x − dt f(y, u), batched.
+
+        Leading dims are kept as they are (a stacked system reads its member dim from them).
+        """
         f, dt = self.system, self.dt
-        lead, n = x.shape[:-1], x.shape[-1]
-        x = x.reshape(-1, n)
-        u = u.reshape(-1, u.shape[-1])
-        eye = torch.eye(n, dtype=x.dtype, device=x.device)
+        eye = torch.eye(x.shape[-1], dtype=x.dtype, device=x.device)
         y = x + dt * f(x, u)  # explicit Euler predictor
         r = y - x - dt * f(y, u)
         rnorm = r.square().sum(-1)
         lam = torch.zeros_like(rnorm)
-        scale = 1.0 + x.abs().amax(-1)
+        tol = self.newton_tol * (1.0 + x.abs().amax(-1))
         for _ in range(self.newton_max_iter):
-            done = r.abs().amax(-1) <= self.newton_tol * scale
+            done = r.abs().amax(-1) <= tol
             if bool(done.all()):
                 break
-            fx, _ = self._fjac(y, u)
-            J = eye - dt * fx
+            J = eye - dt * self._fjac(y, u)[0]
             JT = J.mT
-            H = JT @ J + lam[:, None, None] * eye
-            delta = -torch.linalg.solve(H, (JT @ r[..., None]))[..., 0]
-            y_try = y + delta
+            H = JT @ J + lam[..., None, None] * eye
+            y_try = y - torch.linalg.solve(H, JT @ r.unsqueeze(-1)).squeeze(-1)
             r_try = y_try - x - dt * f(y_try, u)
             n_try = r_try.square().sum(-1)
             better = (n_try < rnorm) & ~done & torch.isfinite(n_try)
-            y = torch.where(better[:, None], y_try, y)
-            r = torch.where(better[:, None], r_try, r)
+            y = torch.where(better[..., None], y_try, y)
+            r = torch.where(better[..., None], r_try, r)
             rnorm = torch.where(better, n_try, rnorm)
             lam = torch.where(better, lam * 0.1, torch.clamp(lam * 10.0, min=1e-10))
-        failed = ~(r.abs().amax(-1) <= self.newton_tol * scale * 10.0)
-        y = torch.where(failed[:, None], torch.full_like(y, float("nan")), y)
-        return y.reshape(*lead, n)
+        failed = ~(r.abs().amax(-1) <= 10.0 * tol)
+        return torch.where(failed[..., None], torch.full_like(y, float("nan")), y)
 
     # -- Jacobians -----------------------------------------------------------------------
     def step_jacobians(

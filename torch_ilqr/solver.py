@@ -44,10 +44,8 @@ def backward_pass(
     """Riccati sweep about (X, U). A (B,N,n,n), Bu (B,N,n,m), X (B,N+1,n), U (B,N,m)."""
     Bn, N, n = A.shape[0], A.shape[1], A.shape[-1]
     m = Bu.shape[-1]
-    qx = (X[:, :N] - cost.running_target) @ cost.Q  # Q symmetric: Q (x - x*_r), all steps
-    ru = U @ cost.R
+    qx, ru, s = cost.gradients(X, U)
     S = cost.Qf.expand(Bn, n, n)
-    s = (X[:, N] - cost.target) @ cost.Qf
     K = X.new_empty(Bn, N, m, n)
     k = X.new_empty(Bn, N, m)
     d1 = X.new_zeros(Bn)
@@ -185,10 +183,15 @@ class ILQR(nn.Module):
         unbatched = x0.ndim == 1 and U0.ndim == 2
         x0 = x0.reshape(-1, n)
         U0 = U0.reshape(-1, *U0.shape[-2:])
-        B = max(x0.shape[0], U0.shape[0])
+        model_sizes = {getattr(m, "batch_size", None) for m in (self.cost, self.dynamics)} - {None}
+        if len(model_sizes) > 1:
+            raise ValueError(f"cost and dynamics have different member counts {model_sizes}")
+        unbatched = unbatched and not model_sizes
+        B = max(x0.shape[0], U0.shape[0], *model_sizes)
         if x0.shape[0] not in (1, B) or U0.shape[0] not in (1, B):
             raise ValueError(
-                f"x0 and U0 batch sizes differ: x0 {tuple(x0.shape)}, U0 {tuple(U0.shape)}"
+                f"x0 and U0 batch sizes differ from each other or from the model's {B}: "
+                f"x0 {tuple(x0.shape)}, U0 {tuple(U0.shape)}"
             )
         return x0.expand(B, n).contiguous(), U0.expand(B, *U0.shape[1:]).contiguous(), unbatched
 
@@ -218,13 +221,14 @@ class ILQR(nn.Module):
                 break
             full = idx.numel() == Bt
             Xa, Ua, Ja, mua = (X, U, J, mu) if full else _rows(idx, X, U, J, mu)
-            A, Bu = dyn.linearize(Xa, Ua)
+            dyn_a, cost_a = (dyn, cost) if full else (dyn.select(idx), cost.select(idx))
+            A, Bu = dyn_a.linearize(Xa, Ua)
             use_mu = self.line_search or self.regularization > 0
-            bw = backward_pass(A, Bu, Xa, Ua, cost, mua if use_mu else None)
+            bw = backward_pass(A, Bu, Xa, Ua, cost_a, mua if use_mu else None)
             if self.line_search:
-                Xn, Un, Jn, st, mua = self._line_search(cost, Xa, Ua, Ja, bw, mua)
+                Xn, Un, Jn, st, mua = self._line_search(dyn_a, cost_a, Xa, Ua, Ja, bw, mua)
             else:
-                Xn, Un, Jn, st = self._full_step(cost, Xa, Ua, Ja, bw)
+                Xn, Un, Jn, st = self._full_step(dyn_a, cost_a, Xa, Ua, Ja, bw)
             if full:
                 X, U, J, status, mu = Xn, Un, Jn, st, mua
                 K, k = bw.K, bw.k
@@ -256,9 +260,9 @@ class ILQR(nn.Module):
     def _converged(self, J_old: Tensor, J_new: Tensor) -> Tensor:
         return (J_old - J_new).abs() <= self.tol * J_old.abs()
 
-    def _full_step(self, cost, X, U, J, bw):
+    def _full_step(self, dyn, cost, X, U, J, bw):
         """Algorithm 1: accept the full step; a non-finite rollout stops the member."""
-        Xn, Un = forward_pass(self.dynamics, X, U, bw.K, bw.k, 1.0)
+        Xn, Un = forward_pass(dyn, X, U, bw.K, bw.k, 1.0)
         Jn = cost.evaluate(Xn, Un)
         good = _finite_rows(Xn, Jn) & bw.ok
         status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
@@ -270,7 +274,7 @@ class ILQR(nn.Module):
         Un = torch.where(g[:, :, None], Un, U)
         return Xn, Un, torch.where(good, Jn, J), status
 
-    def _line_search(self, cost, X, U, J, bw, mu):
+    def _line_search(self, dyn, cost, X, U, J, bw, mu):
         """Backtracking per member; then the Levenberg–Marquardt update of mu."""
         Xn, Un, Jn = X.clone(), U.clone(), J.clone()
         accepted = torch.zeros_like(J, dtype=torch.bool)
@@ -278,9 +282,11 @@ class ILQR(nn.Module):
             trial = (~accepted & bw.ok).nonzero().squeeze(1)
             if trial.numel() == 0:
                 break
-            Xs, Us, Ks, ks = _rows(trial, X, U, bw.K, bw.k)
-            Xt, Ut = forward_pass(self.dynamics, Xs, Us, Ks, ks, alpha)
-            Jt = cost.evaluate(Xt, Ut)
+            everyone = trial.numel() == J.shape[0]
+            Xs, Us, Ks, ks = (X, U, bw.K, bw.k) if everyone else _rows(trial, X, U, bw.K, bw.k)
+            dyn_t, cost_t = (dyn, cost) if everyone else (dyn.select(trial), cost.select(trial))
+            Xt, Ut = forward_pass(dyn_t, Xs, Us, Ks, ks, alpha)
+            Jt = cost_t.evaluate(Xt, Ut)
             expected = 2.0 * alpha * bw.d1[trial] + alpha * alpha * bw.d2[trial]
             Jo = J[trial]
             good = _finite_rows(Xt, Jt) & (Jt < Jo) & (Jt - Jo <= self.armijo * expected)

@@ -1,0 +1,49 @@
+"""QuadraticCost: eq. (2.2) by hand, per-member terms, and selection of members."""
+
+import torch
+
+import torch_ilqr as ti
+
+
+def test_cost_equals_eq_2_2_by_hand():
+    g = torch.Generator().manual_seed(0)
+    n, m, N = 3, 2, 4
+    L = torch.randn(n, n, generator=g)
+    Q, Qf, R = L @ L.T, torch.eye(n) * 2, torch.eye(m) * 0.5
+    target, running = torch.randn(n, generator=g), torch.randn(n, generator=g)
+    X, U = torch.randn(N + 1, n, generator=g), torch.randn(N, m, generator=g)
+    J = (X[-1] - target) @ Qf @ (X[-1] - target) + sum(
+        (X[k] - running) @ Q @ (X[k] - running) + U[k] @ R @ U[k] for k in range(N))
+    cost = ti.QuadraticCost(Q, R, Qf, target=target, running_target=running)
+    torch.testing.assert_close(cost.evaluate(X, U), J, rtol=1e-14, atol=0)
+    thesis = ti.QuadraticCost(Q, R, Qf, target=target, running_target=0.0)
+    J0 = J - sum((X[k] - running) @ Q @ (X[k] - running) - X[k] @ Q @ X[k] for k in range(N))
+    torch.testing.assert_close(thesis.evaluate(X, U), J0, rtol=1e-13, atol=0)
+
+
+def test_per_member_cost_equals_separate_costs_and_selects_rows():
+    g = torch.Generator().manual_seed(1)
+    B, n, m, N = 4, 2, 1, 5
+    Qs = torch.stack([torch.eye(n) * (i + 1) for i in range(B)])
+    targets = torch.randn(B, n, generator=g)
+    X, U = torch.randn(B, N + 1, n, generator=g), torch.randn(B, N, m, generator=g)
+    cost = ti.QuadraticCost(Qs, torch.eye(m), Qs, target=targets)
+    J = cost.evaluate(X, U)
+    for i in range(B):
+        one = ti.QuadraticCost(Qs[i], torch.eye(m), Qs[i], target=targets[i])
+        torch.testing.assert_close(J[i], one.evaluate(X[i], U[i]), rtol=1e-14, atol=0)
+    idx = torch.tensor([3, 1])
+    torch.testing.assert_close(cost.select(idx).evaluate(X[idx], U[idx]), J[idx])
+
+
+def test_ilqr_with_per_member_targets_equals_separate_solves():
+    dyn = ti.discretize(ti.systems.InvertedPendulum(), 0.02, "rk4")
+    targets = torch.tensor([[0.0, 0.0], [0.5, 0.0], [-0.5, 0.0]])
+    cost = ti.QuadraticCost(torch.zeros(2, 2), 1e-6 * torch.eye(1), torch.eye(2), target=targets)
+    x0, U0 = torch.tensor([3.0, 0.0]), torch.zeros(50, 1)
+    res = ti.ILQR(dyn, cost, tol=1e-10, line_search=True).solve(x0, U0)
+    for i in range(3):
+        one_cost = ti.QuadraticCost(torch.zeros(2, 2), 1e-6 * torch.eye(1), torch.eye(2),
+                                    target=targets[i])
+        one = ti.ILQR(dyn, one_cost, tol=1e-10, line_search=True).solve(x0, U0)
+        torch.testing.assert_close(res.U[i], one.U, rtol=0, atol=1e-10)
