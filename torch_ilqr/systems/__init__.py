@@ -10,6 +10,7 @@ from torch_ilqr.systems.quadratic import (
     QuadraticTerm,
     ReducedQuadraticSystem,
 )
+from torch_ilqr.systems.stacked import StackedQuadraticSystem
 from torch_ilqr.systems.toys import LinearStateQuadraticControl, QuadraticStateLinearControl
 from torch_ilqr.systems.two_link_arm import TwoLinkArm
 
@@ -23,6 +24,7 @@ __all__ = [
     "QuadraticStateLinearControl",
     "QuadraticSystem",
     "QuadraticTerm",
+    "StackedQuadraticSystem",
     "ReducedQuadraticSystem",
     "TwoLinkArm",
     "autograd_jacobians",
