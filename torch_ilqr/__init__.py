@@ -1,9 +1,10 @@
 """torch_ilqr: batched iterative LQR with balanced-truncation model reduction."""
 
-from torch_ilqr import systems
+from torch_ilqr import problems, systems
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics, discretize
 from torch_ilqr.lqr import LQRSolution, lqr, riccati_step
+from torch_ilqr.multistart import multistart
 from torch_ilqr.result import ILQRResult, Status
 from torch_ilqr.solver import ILQR, backward_pass, forward_pass
 
@@ -18,6 +19,8 @@ __all__ = [
     "discretize",
     "forward_pass",
     "lqr",
+    "multistart",
+    "problems",
     "riccati_step",
     "systems",
 ]

@@ -15,7 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from torch_ilqr._validation import check_positive
-from torch_ilqr.systems.base import autograd_jacobians
+from torch_ilqr.jacobians import autograd_jacobians
 
 METHODS = ("euler", "rk4", "backward_euler")
 

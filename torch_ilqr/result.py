@@ -70,14 +70,18 @@ class ILQRResult:
         parts = ", ".join(f"{c} {s.name.lower()}" for s, c in counts.items())
         return f"iLQR: {parts}; cost min {float(self.cost.min()):.6g}"
 
-    def squeeze_batch(self) -> ILQRResult:
-        """Drop the batch dim of a one-member result (the unbatched form)."""
+    def member(self, i: int) -> ILQRResult:
+        """Member i as an unbatched result."""
         out = {}
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name == "cost_history":
-                v = v[:, 0]
+                v = v[:, i]
             elif isinstance(v, Tensor):
-                v = v[0]
+                v = v[i]
             out[f.name] = v
         return ILQRResult(**out)
+
+    def squeeze_batch(self) -> ILQRResult:
+        """Drop the batch dim of a one-member result (the unbatched form)."""
+        return self.member(0)

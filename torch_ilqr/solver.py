@@ -214,6 +214,8 @@ class ILQR(nn.Module):
         K = X.new_zeros(Bt, U.shape[1], U.shape[2], X.shape[2])
         k = torch.zeros_like(U)
         history = [J.clone()]
+        if logger is not None:
+            logger.on_iteration(0, J, {"active": Bt, "mu": mu})
         bar = _progress_bar(self.max_iter, progress)
         for it in range(1, self.max_iter + 1):
             idx = (status == int(Status.RUNNING)).nonzero().squeeze(1)

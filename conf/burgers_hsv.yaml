@@ -1,0 +1,7 @@
+# Fig. 4.3: normalized singular values of BT and LQG-BT for Burgers.
+defaults:
+  - base
+  - _self_
+  - experiment: null
+  - override system: burgers
+  - override rom: both

@@ -1,0 +1,3 @@
+tensorboard: false
+per_member: 8
+figures: false

@@ -1,0 +1,3 @@
+tensorboard: true
+per_member: 8
+figures: true

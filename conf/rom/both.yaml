@@ -1,0 +1,3 @@
+method: both
+order: 5
+orders: []

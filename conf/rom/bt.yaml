@@ -1,0 +1,3 @@
+method: bt
+order: 5
+orders: []

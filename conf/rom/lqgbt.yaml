@@ -1,0 +1,3 @@
+method: lqgbt
+order: 5
+orders: []

@@ -1,0 +1,3 @@
+method: none
+order: 5
+orders: []

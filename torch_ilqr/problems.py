@@ -1,0 +1,113 @@
+"""The thesis's control problems, ready to solve, and their reduced versions.
+
+A ``Problem`` bundles discrete dynamics, a cost and an initial state; ``reduce`` turns a
+quadratic problem into its ROM (or a zero-padded batch of ROMs) for given projections.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from torch_ilqr.cost import QuadraticCost
+from torch_ilqr.dynamics import DiscreteDynamics, discretize
+from torch_ilqr.solver import ILQR
+from torch_ilqr.systems import Burgers, InvertedPendulum, StackedQuadraticSystem, TwoLinkArm
+
+
+@dataclass
+class Problem:
+    """x_{k+1} = dynamics(x_k, u_k), k < horizon, from x0 (n,) or (B, n), minimizing cost."""
+
+    system: nn.Module           # the continuous-time model
+    dynamics: DiscreteDynamics
+    cost: QuadraticCost
+    x0: Tensor
+    horizon: int
+    dt: float
+
+    @property
+    def times(self) -> Tensor:
+        """(horizon + 1,) t_k = k dt."""
+        return torch.arange(self.horizon + 1, dtype=self.x0.dtype) * self.dt
+
+    def zero_controls(self) -> Tensor:
+        """(horizon, m) zeros, the thesis's initial guess."""
+        return self.x0.new_zeros(self.horizon, self.dynamics.control_dim)
+
+    def solver(self, **options) -> ILQR:
+        return ILQR(self.dynamics, self.cost, **options)
+
+
+def _vec(values, dtype) -> Tensor:
+    return torch.as_tensor(list(values), dtype=dtype)
+
+
+def pendulum(*, dt: float = 0.01, horizon: int = 100, method: str = "euler", r: float = 1e-5,
+             x0=(math.pi, 0.0), target=(0.0, 0.0), dtype=torch.float64, **params) -> Problem:
+    """Sec. 4.1: J = ½|x(T) − x*|² + ½∫ r u² dt, so Q_f = ½I, R = ½ r dt, Q = 0."""
+    system = InvertedPendulum(**params)
+    cost = QuadraticCost(torch.zeros(2, 2, dtype=dtype), 0.5 * r * dt * torch.eye(1, dtype=dtype),
+                         0.5 * torch.eye(2, dtype=dtype), target=_vec(target, dtype))
+    return Problem(system, discretize(system, dt, method), cost, _vec(x0, dtype), horizon, dt)
+
+
+def two_link_arm(*, dt: float = 0.01, horizon: int = 100, method: str = "rk4", r: float = 1e-5,
+                 x0=(math.pi / 4, math.pi / 2, 0.0, 0.0), target=(math.pi / 2, math.pi / 4),
+                 dtype=torch.float64, **params) -> Problem:
+    """Sec. 4.2: J = ½|θ(T) − θ*|² + ½∫ r uᵀu dt; joint velocities are free at T."""
+    system = TwoLinkArm(**params)
+    tgt = torch.zeros(4, dtype=dtype)
+    tgt[:2] = _vec(target, dtype)
+    Qf = 0.5 * torch.diag(torch.tensor([1.0, 1.0, 0.0, 0.0], dtype=dtype))
+    cost = QuadraticCost(torch.zeros(4, 4, dtype=dtype), 0.5 * r * dt * torch.eye(2, dtype=dtype),
+                         Qf, target=tgt)
+    return Problem(system, discretize(system, dt, method), cost, _vec(x0, dtype), horizon, dt)
+
+
+def burgers(*, n: int = 101, m: int = 5, viscosity: float = 5e-4, z0: str = "sin",
+            input_matrix: str = "point_sampled", dt: float = 0.01, horizon: int = 500,
+            method: str = "backward_euler", state_weight: float = 1.0,
+            input_weight: float = 1000.0, dtype=torch.float64) -> Problem:
+    """Sec. 4.3: Q = Q_f = state_weight · CᵀC (C = I), R = input_weight · I, eq. (2.2)."""
+    system = Burgers(n=n, m=m, viscosity=viscosity, z0=z0, input_matrix=input_matrix,
+                     dtype=dtype)
+    Q = state_weight * (system.C.mT @ system.C)
+    cost = QuadraticCost(Q, input_weight * torch.eye(m, dtype=dtype), Q)
+    return Problem(system, discretize(system, dt, method), cost, system.x0.clone(), horizon, dt)
+
+
+def reduce(problem: Problem, projections) -> Problem:
+    """The ROM problem of a quadratic-system problem for one projection or a sequence of them.
+
+    ROM cost: Q_r = VᵀQV, Q_f,r = VᵀQ_fV (with Q = CᵀC this is C_rᵀC_r), same R; the target
+    restricted by Wᵀ; x_r0 = Wᵀ x0.  A sequence gives one zero-padded batch
+    (``StackedQuadraticSystem``), member k holding projections[k].
+    """
+    fom, cost = problem.system, problem.cost
+    if cost.batch_size is not None:
+        raise ValueError("reduce needs a problem whose cost terms are shared by all members")
+    many = isinstance(projections, Sequence)
+    roms = [fom.project(p) for p in (projections if many else [projections])]
+    rom = StackedQuadraticSystem(roms) if many else roms[0]
+    V, W = rom.V, rom.W
+    Vt = V.mT
+
+    def restricted(M: Tensor) -> Tensor:
+        return Vt @ M @ V
+
+    rom_cost = QuadraticCost(restricted(cost.Q), cost.R, restricted(cost.Qf),
+                             target=_restrict(cost.target, W), running_target=_restrict(
+                                 cost.running_target, W))
+    method = getattr(problem.dynamics, "method", "backward_euler")
+    dynamics = discretize(rom, problem.dt, method)
+    return Problem(rom, dynamics, rom_cost, rom.restrict(problem.x0), problem.horizon, problem.dt)
+
+
+def _restrict(v: Tensor, W: Tensor) -> Tensor:
+    """Wᵀ v for W (n, r) -> (r,), or W (K, n, r) -> (K, r)."""
+    return v @ W if W.ndim == 2 else W.mT @ v
