@@ -6,10 +6,10 @@ from __future__ import annotations
 import math
 
 import torch
+from _common import Outputs, log, make_solver, solve, timed
 from omegaconf import DictConfig
 
 import torch_ilqr as ti
-from _common import Outputs, log, make_solver, solve, timed
 from torch_ilqr import plotting
 
 REDUCERS = {"bt": ti.reduction.balanced_truncation, "lqgbt": ti.reduction.lqg_balanced_truncation}

@@ -35,7 +35,7 @@ DTYPES = {"float64": torch.float64, "float32": torch.float32}
 def setup(cfg: DictConfig) -> torch.dtype:
     """Seed every RNG and fix dtype/threads at the start of a job (joblib reuses workers)."""
     torch.manual_seed(cfg.seed)
-    np.random.seed(cfg.seed)
+    np.random.seed(cfg.seed)  # noqa: NPY002 - the global RNG other code may draw from
     random.seed(cfg.seed)
     if cfg.dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {cfg.dtype!r}")

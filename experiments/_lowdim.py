@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from _common import Outputs, build_problem, log, setup, solve
 from omegaconf import DictConfig
 
-from _common import Outputs, build_problem, log, setup, solve
 from torch_ilqr.plotting import plot_trajectory
 
 

@@ -6,11 +6,10 @@ python experiments/burgers.py                   # writes outputs/burgers/<date>/
 
 import time
 
-from omegaconf import OmegaConf
-
 from _burgers import closed_loop, hankel_values, open_loop
 from _common import Outputs, build_problem, log, main, setup
 from _report import reproduction_table
+from omegaconf import OmegaConf
 
 
 def run(cfg, out_dir):
