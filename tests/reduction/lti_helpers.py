@@ -1,0 +1,54 @@
+"""Test systems for torch_ilqr.reduction: random stable LTI systems with fixed seeds, and
+frequency-response helpers (all NumPy float64)."""
+
+import numpy as np
+import scipy.linalg
+
+
+def random_stable(n: int, m: int, p: int, seed: int, margin: float = 0.3):
+    """(A, B, C) with A (n, n) stable: spectrum shifted to Re(lambda) <= -margin."""
+    rng = np.random.default_rng(seed)
+    M = rng.standard_normal((n, n)) / np.sqrt(n)
+    A = M - (np.linalg.eigvals(M).real.max() + margin) * np.eye(n)
+    return A, rng.standard_normal((n, m)), rng.standard_normal((p, n))
+
+
+def freqresp(A, B, C, omegas):
+    """(K, p, m): C (i w I - A)^-1 B at each w in omegas (K,)."""
+    n = A.shape[0]
+    S = 1j * np.asarray(omegas)[:, None, None] * np.eye(n) - A
+    return C @ np.linalg.solve(S, np.broadcast_to(B, (len(omegas),) + B.shape))
+
+
+def hinf_on_grid(full, rom, omegas) -> float:
+    """max over the grid of the largest singular value of G(i w) - G_r(i w)."""
+    err = freqresp(*full, omegas) - freqresp(*rom, omegas)
+    return float(np.linalg.svd(err, compute_uv=False)[:, 0].max())
+
+
+def hankel_reference(A, B, C):
+    """Hankel singular values from SciPy's Bartels-Stewart Gramians, sqrt(eig(P Q)), descending."""
+    P = scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T)
+    Q = scipy.linalg.solve_continuous_lyapunov(A.T, -C.T @ C)
+    return np.sort(np.sqrt(np.abs(np.linalg.eigvals(P @ Q))))[::-1]
+
+
+def periodic_diffusion(n: int, m: int):
+    """A Burgers-like marginal system: A = -n^2 tridiag(-1, 2, -1) periodic (one exact zero
+    eigenvalue, the mean mode), B = indicator columns of m equal blocks, C = I."""
+    A = n**2 * (np.roll(np.eye(n), 1, axis=1) + np.roll(np.eye(n), -1, axis=1) - 2 * np.eye(n))
+    B = np.zeros((n, m))
+    for k, block in enumerate(np.array_split(np.arange(n), m)):
+        B[block, k] = 1.0
+    return A, B, np.eye(n)
+
+
+def assert_values_match(s, ref, rtol, floor=1e-4):
+    """Singular values s against a reference computed as sqrt(eig(P Q)), both descending.
+
+    Those >= floor * s_1 agree to rtol; all squares agree to 1e-10 s_1^2 (eig(P Q) has an
+    absolute error of order eps ||P|| ||Q||, so the reference's small values are noise).
+    """
+    big = ref >= floor * ref[0]
+    np.testing.assert_allclose(s[big], ref[big], rtol=rtol)
+    np.testing.assert_allclose(s**2, ref**2, rtol=0, atol=1e-10 * ref[0] ** 2)

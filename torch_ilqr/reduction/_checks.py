@@ -1,0 +1,80 @@
+"""Argument checks for the reduction module (NumPy).
+
+Each raises a ValueError that names the argument and says what was expected and what was given.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+
+def as_matrix(value, name: str) -> np.ndarray:
+    """``value`` (array-like or torch tensor) as a finite float64 2-D array, copied."""
+    if hasattr(value, "detach"):  # a torch tensor, without importing torch
+        value = value.detach().cpu().numpy()
+    try:
+        M = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        msg = f"{name} must be a real array-like of numbers, got {type(value)!r}"
+        raise ValueError(msg) from exc
+    if M.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D matrix, got shape {M.shape}")
+    if not np.isfinite(M).all():
+        bad = int((~np.isfinite(M)).sum())
+        raise ValueError(f"{name} must be finite, but {bad} of its {M.size} entries are inf/nan")
+    return M
+
+
+def check_system(A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A (n, n), B (n, m), C (p, n) as float64 arrays; m, p >= 1."""
+    A, B, C = as_matrix(A, "A"), as_matrix(B, "B"), as_matrix(C, "C")
+    n = A.shape[0]
+    if A.shape != (n, n) or n == 0:
+        raise ValueError(f"A must be a non-empty square matrix (n, n), got shape {A.shape}")
+    if B.shape[0] != n or B.shape[1] == 0:
+        raise ValueError(f"B must have shape ({n}, m) with m >= 1, got {B.shape}")
+    if C.shape[1] != n or C.shape[0] == 0:
+        raise ValueError(f"C must have shape (p, {n}) with p >= 1, got {C.shape}")
+    return A, B, C
+
+
+def check_order(order, n: int) -> int:
+    """An integer 1 <= order <= n."""
+    if isinstance(order, bool) or not isinstance(order, numbers.Integral):
+        raise ValueError(f"order must be an integer, got {order!r}")
+    if not 1 <= order <= n:
+        raise ValueError(f"order must satisfy 1 <= order <= n = {n}, got {order}")
+    return int(order)
+
+
+def check_spd(value, name: str, m: int) -> np.ndarray:
+    """A symmetric positive definite (m, m) matrix; None gives the identity."""
+    if value is None:
+        return np.eye(m)
+    M = as_matrix(value, name)
+    if M.shape != (m, m):
+        raise ValueError(f"{name} must have shape ({m}, {m}), got {M.shape}")
+    asym = np.abs(M - M.T).max()
+    if asym > 1e-12 * max(np.abs(M).max(), 1.0):
+        raise ValueError(f"{name} must be symmetric, but max|{name} - {name}^T| = {asym:.3g}")
+    lo = np.linalg.eigvalsh(M).min()
+    if lo <= 0:
+        raise ValueError(
+            f"{name} must be symmetric positive definite, but its smallest eigenvalue is {lo:.3g}"
+        )
+    return 0.5 * (M + M.T)
+
+
+def check_positive(value, name: str) -> float:
+    """A finite real number > 0 (Python, NumPy or 0-d torch scalar)."""
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a real number, got {value!r}") from exc
+    if not (np.isfinite(x) and x > 0):
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    return x
