@@ -1,0 +1,239 @@
+"""Balanced truncation (thesis Algorithm 2) and LQG balanced truncation (Algorithm 3).
+
+Shapes: A (n, n), B (n, m), C (p, n); a Projection holds V, W (n, r).
+
+Both run one skeleton, ``_balance`` (as pymor's ``GenericBTReductor``), and differ only in
+the Gramian strategy (Lyapunov vs. Riccati) and the error bound (``Projection.kind``).
+The square-root method: ``P = Rc Rc^T``, ``Q = Lo Lo^T``, ``Lo^T Rc = U S Y^T``,
+``V = Rc Y_r S_r^(-1/2)``, ``W = Lo U_r S_r^(-1/2)``; the n x n balancing transformation is
+never formed. (Lines 9-10 of Algorithms 2 and 3 as printed, ``T = R[:, 1:l] V[:, 1:l]
+Sigma[:, 1:l]^(-1/2)``, do not conform: all columns of the Gramian factor are needed, and only
+the l x l leading block of Sigma; "T^-1" there is the (l, n) left inverse ``W^T``.)
+
+Gramian factors come from rank-revealing symmetric eigendecompositions (``psd_factor``), so
+semidefinite Gramians work; the order is capped at the numerical rank, with a warning.
+
+Marginal and unstable modes (plain BT only). With Re(lambda) >= -stability_tol * ||A||_1 the
+Lyapunov equations are singular (the Burgers model's mean mode has lambda = 0 exactly) or have
+no PSD solution. We split A by an ordered real Schur form and a Sylvester equation into a
+marginal/unstable block and a stable block, keep the former EXACTLY (the first ``num_exact``
+columns of V and W; their singular values reported as ``inf``), and balance the stable block
+with its own, finite Hankel singular values; the BT bound then holds for the stable tail. We do
+not shift A to A - alpha I: that reduces a different system, whose singular values (and ROM)
+depend on the arbitrary alpha and whose bound says nothing about the original error; the
+marginal mode would be replaced by a slow decay. LQG-BT needs none of this: its Riccati
+solutions exist for stabilizable and detectable systems, marginal or unstable.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from torch_ilqr.reduction._checks import check_order, check_spd, check_system
+from torch_ilqr.reduction.gramians import lyapunov_pair, psd_factor, solve_riccati
+from torch_ilqr.reduction.projection import Projection, ReductionWarning
+
+_EPS = np.finfo(np.float64).eps
+
+# (A, B, C, rtol) -> (Rc, Lo), factors of the two Gramians of a system that is to be balanced.
+GramianFactors = Callable[
+    [np.ndarray, np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray]
+]
+
+
+@dataclass(frozen=True)
+class _Split:
+    """``x = Vu xu + Vs xs`` with ``[Wu Ws]^T [Vu Vs] = I`` and both parts A-invariant.
+
+    Vu, Wu (n, k): the modes kept exactly. Vs, Ws (n, n - k), or None for the identity.
+    (As, Bs, Cs): the part to be balanced, ``(Ws^T A Vs, Ws^T B, C Vs)``.
+    """
+
+    Vu: np.ndarray
+    Wu: np.ndarray
+    Vs: np.ndarray | None
+    Ws: np.ndarray | None
+    As: np.ndarray
+    Bs: np.ndarray
+    Cs: np.ndarray
+    eigenvalues: np.ndarray
+
+    @classmethod
+    def none(cls, A, B, C) -> _Split:
+        empty = np.zeros((A.shape[0], 0))
+        return cls(empty, empty, None, None, A, B, C, np.zeros(0, complex))
+
+    def lift(self, right: np.ndarray, left: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.Vs is None:
+            return right, left
+        return self.Vs @ right, self.Ws @ left
+
+
+def _spectral_split(A, B, C, stability_tol: float) -> _Split:
+    """Split off the eigenvalues with Re >= -stability_tol * ||A||_1 (the k "exact" modes).
+
+    ``A Z = Z T`` (ordered real Schur), ``T = [[T11, T12], [0, T22]]``; with
+    ``T11 X - X T22 = -T12`` the basis ``[Z1, Z1 X + Z2]`` block-diagonalizes A into
+    ``diag(T11, T22)``; its inverse transpose is ``[Z1 - Z2 X^T, Z2]``.
+    """
+    threshold = -stability_tol * np.linalg.norm(A, 1)
+    T, Z, k = scipy.linalg.schur(A, output="real", sort=lambda re, im: re >= threshold)
+    n = A.shape[0]
+    T11, T12, T22 = T[:k, :k], T[:k, k:], T[k:, k:]
+    X = np.zeros((k, n - k))
+    if 0 < k < n:
+        X, scale, info = scipy.linalg.lapack.dtrsyl(T11, T22, -T12, isgn=-1)
+        X = X / scale
+        if info != 0 or not np.isfinite(X).all():
+            raise ValueError(
+                "cannot separate the marginal/unstable eigenvalues of A from the stable ones "
+                f"(Sylvester solve info={info}); adjust stability_tol={stability_tol:g}"
+            )
+    Z1, Z2 = Z[:, :k], Z[:, k:]
+    Vs = Z1 @ X + Z2
+    return _Split(
+        Vu=Z1, Wu=Z1 - Z2 @ X.T, Vs=Vs, Ws=Z2,
+        As=T22, Bs=Z2.T @ B, Cs=C @ Vs, eigenvalues=np.linalg.eigvals(T11),
+    )
+
+
+def _lyapunov_factors(A, B, C, rtol):
+    P, Q = lyapunov_pair(A, B @ B.T, C.T @ C)
+    return psd_factor(P, rtol), psd_factor(Q, rtol)
+
+
+def _riccati_factors(R: np.ndarray) -> GramianFactors:
+    def factors(A, B, C, rtol):
+        P = solve_riccati(A.T, C.T @ C, B @ B.T)  # filter: A P + P A^T - P C^T C P + B B^T = 0
+        Q = solve_riccati(A, B @ np.linalg.solve(R, B.T), C.T @ C)  # control
+        return psd_factor(P, rtol), psd_factor(Q, rtol)
+
+    return factors
+
+
+def _balance(split: _Split, kind: str, factors: GramianFactors, rank_tol: float | None):
+    """The square-root balancing of ``split``'s stable part, at the largest available order."""
+    n = split.Vu.shape[0]
+    k = split.Vu.shape[1]
+    rtol = n * _EPS if rank_tol is None else float(rank_tol)
+    if k < n:
+        Rc, Lo = factors(split.As, split.Bs, split.Cs, rtol)
+        U, s, Yt = np.linalg.svd(Lo.T @ Rc, full_matrices=False)
+    else:
+        Rc = Lo = U = Yt = np.zeros((n, 0))
+        s = np.zeros(0)
+    q = int(np.count_nonzero(s > rtol * s[0])) if s.size else 0
+    if k + q == 0:
+        raise ValueError(
+            f"all {'Hankel singular' if kind == 'bt' else 'LQG characteristic'} values are zero:"
+            " the system has no controllable and observable part (is B or C zero?)"
+        )
+    scale = 1.0 / np.sqrt(s[:q])
+    right, left = split.lift((Rc @ Yt[:q].T) * scale, (Lo @ U[:, :q]) * scale)
+    right, left = np.hstack([split.Vu, right]), np.hstack([split.Wu, left])
+    sv = np.zeros(n)
+    sv[:k] = np.inf
+    sv[k:k + s.size] = s
+    return Projection(
+        right, left, sv, kind, num_exact=k, exact_eigenvalues=split.eigenvalues,
+        gramian_ranks=(Rc.shape[1], Lo.shape[1]), _right=right, _left=left,
+    )
+
+
+def _warn_unstable(split: _Split, threshold: float) -> None:
+    unstable = split.eigenvalues[split.eigenvalues.real > threshold]
+    if unstable.size:
+        warnings.warn(
+            f"A has {unstable.size} unstable eigenvalue(s) {np.round(unstable, 6)}; balanced "
+            "truncation keeps them exactly in the ROM (singular values reported as inf)",
+            ReductionWarning,
+            stacklevel=4,
+        )
+
+
+def _reduce(kind, A, B, C, order, *, R=None, stability_tol=1e-8, rank_tol=None) -> Projection:
+    """Checks, then the strategy of ``kind`` (split, Gramian factors), then ``_balance``.
+
+    Returns the balancing at order ``order``, or at the largest order when it is None.
+    """
+    A, B, C = check_system(A, B, C)
+    order = None if order is None else check_order(order, A.shape[0])
+    if kind == "bt":
+        split = _spectral_split(A, B, C, stability_tol)
+        _warn_unstable(split, stability_tol * np.linalg.norm(A, 1))
+        factors = _lyapunov_factors
+    else:
+        split, factors = _Split.none(A, B, C), _riccati_factors(check_spd(R, "R", B.shape[1]))
+    full = _balance(split, kind, factors, rank_tol)
+    return full if order is None else full.truncate(order)
+
+
+def balanced_truncation(
+    A, B, C, order: int, *, stability_tol: float = 1e-8, rank_tol: float | None = None
+) -> Projection:
+    """Balanced truncation of ``x' = A x + B u, y = C x`` (thesis Algorithm 2).
+
+    Parameters
+    ----------
+    A, B, C : array-like or torch tensors, (n, n), (n, m), (p, n)
+    order : int
+        r, 1 <= r <= n; at least the number of marginal/unstable modes, which are kept exactly.
+        Capped at the numerical rank with a ReductionWarning.
+    stability_tol : float
+        Eigenvalues with ``Re(lambda) >= -stability_tol * ||A||_1`` count as marginal/unstable
+        and are kept exactly (module docstring); unstable ones (Re > +tol) also warn.
+    rank_tol : float, optional
+        Relative cut-off for Gramian eigenvalues and singular values (default n * eps).
+
+    Returns
+    -------
+    Projection
+        V, W (n, r) with ``W.T @ V = I``; ``kind="bt"``; ``singular_values`` (n,) the Hankel
+        singular values (inf for exact modes). ROM: ``(W^T A V, W^T B, C V)``, with
+        ``||G - G_r||_Hinf <= projection.error_bound()``.
+    """
+    return _reduce("bt", A, B, C, order, stability_tol=stability_tol, rank_tol=rank_tol)
+
+
+def lqg_balanced_truncation(
+    A, B, C, order: int, R=None, *, rank_tol: float | None = None
+) -> Projection:
+    """LQG balanced truncation of ``x' = A x + B u, y = C x`` (thesis Algorithm 3).
+
+    Balances the stabilizing solutions of the filter and control Riccati equations
+    ``A P + P A^T - P C^T C P + B B^T = 0`` and ``A^T Q + Q A - Q B R^-1 B^T Q + C^T C = 0``.
+    A may be unstable or marginal; (A, B) must be stabilizable and (A, C) detectable, otherwise
+    ValueError.
+
+    Parameters
+    ----------
+    A, B, C : array-like or torch tensors, (n, n), (n, m), (p, n)
+    order : int
+        r, 1 <= r <= n, capped at the numerical rank with a ReductionWarning.
+    R : (m, m) symmetric positive definite, optional
+        Input cost weight; identity when None.
+    rank_tol : float, optional
+        As in ``balanced_truncation``.
+
+    Returns
+    -------
+    Projection
+        ``kind="lqgbt"``; ``singular_values`` (n,) the LQG characteristic values
+        ``sqrt(eig(P Q))``, descending.
+    """
+    return _reduce("lqgbt", A, B, C, order, R=R, rank_tol=rank_tol)
+
+
+def hankel_singular_values(A, B, C, *, stability_tol: float = 1e-8) -> np.ndarray:
+    """(n,) Hankel singular values of ``(A, B, C)``, descending; inf for marginal/unstable modes."""
+    return _reduce("bt", A, B, C, None, stability_tol=stability_tol).singular_values
+
+
+def lqg_characteristic_values(A, B, C, R=None) -> np.ndarray:
+    """(n,) LQG characteristic values ``sqrt(eig(P Q))`` of ``(A, B, C)``, weight R; descending."""
+    return _reduce("lqgbt", A, B, C, None, R=R).singular_values

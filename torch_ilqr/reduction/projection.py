@@ -1,0 +1,122 @@
+"""The result of a balancing reduction: a Petrov-Galerkin projection and its singular values.
+
+Shapes: n full order, r reduced order, q <= n the largest order available.
+The ROM of ``x' = A x + B u, y = C x`` is ``(W^T A V, W^T B, C V)``; ``x ~ V x_r``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from torch_ilqr.reduction._checks import as_matrix, check_order
+
+KINDS = ("bt", "lqgbt")
+
+
+class ReductionWarning(UserWarning):
+    """A reduction went ahead with a change the caller should know of (e.g. a capped order)."""
+
+
+@dataclass(frozen=True, eq=False)
+class Projection:
+    """Trial and test bases of a balanced truncation (``W.T @ V = I``).
+
+    Attributes
+    ----------
+    V, W : (n, r)
+        Trial and test bases. The first ``num_exact`` columns span the marginal/unstable
+        invariant subspace kept exactly (BT only); the rest are balanced directions.
+    singular_values : (n,)
+        All Hankel singular values (``kind="bt"``) or LQG characteristic values
+        (``kind="lqgbt"``), descending; ``inf`` for the modes kept exactly, zeros past the
+        numerical rank.
+    kind : {"bt", "lqgbt"}
+        Decides the error bound.
+    num_exact : int
+        Number of marginal/unstable modes kept exactly (always 0 for LQG-BT).
+    exact_eigenvalues : (num_exact,) complex
+        The eigenvalues of A in that subspace.
+    gramian_ranks : (int, int)
+        Numerical ranks of the controllability/observability (or filter/control Riccati)
+        factors of the balanced part.
+    """
+
+    V: np.ndarray
+    W: np.ndarray
+    singular_values: np.ndarray
+    kind: str
+    num_exact: int = 0
+    exact_eigenvalues: np.ndarray = field(default_factory=lambda: np.zeros(0, complex))
+    gramian_ranks: tuple[int, int] = (0, 0)
+    # (n, q) bases for every available order, already scaled by sigma^(-1/2): truncate() slices.
+    _right: np.ndarray = field(default=None, repr=False)
+    _left: np.ndarray = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        if self.V.shape != self.W.shape or self.V.ndim != 2:
+            raise ValueError(f"V and W must both be (n, r), got {self.V.shape} and {self.W.shape}")
+
+    @property
+    def order(self) -> int:
+        """r, the reduced order."""
+        return self.V.shape[1]
+
+    @property
+    def max_order(self) -> int:
+        """q, the largest order available: ``num_exact`` + numerical rank of the balanced part."""
+        return self.V.shape[1] if self._right is None else self._right.shape[1]
+
+    def error_bound(self, r: int | None = None) -> float:
+        """Bound on the error of the order-r ROM (default: this order).
+
+        BT: ``||G - G_r||_Hinf <= 2 sum_{i>r} sigma_i``. LQG-BT: ``2 sum_{i>r} sigma_i /
+        sqrt(1 + sigma_i^2)`` (gap-metric bound of the normalized coprime factors).
+        ``inf`` when r drops a mode kept exactly.
+        """
+        r = self.order if r is None else r
+        if r < self.num_exact:
+            return float("inf")
+        tail = self.singular_values[r:]
+        if self.kind == "lqgbt":
+            tail = tail / np.sqrt(1.0 + tail**2)
+        return 2.0 * float(tail.sum())
+
+    def truncate(self, r: int) -> Projection:
+        """The same balancing at order r, reusing the SVD (O(n r^2)).
+
+        ``num_exact <= r <= n``; an r above ``max_order`` is capped with a ReductionWarning.
+        """
+        r = check_order(r, self.singular_values.shape[0])
+        if r < self.num_exact:
+            raise ValueError(
+                f"order must be >= num_exact = {self.num_exact} (the marginal/unstable modes "
+                f"{np.round(self.exact_eigenvalues, 6)} are kept exactly), got {r}"
+            )
+        if self._right is None:
+            raise ValueError("this Projection carries no bases for other orders")
+        q = self._right.shape[1]
+        if r > q:
+            warnings.warn(
+                f"order {r} exceeds the numerical rank {q} of the {self.kind} balancing "
+                f"(Gramian factor ranks {self.gramian_ranks}); using order {q}",
+                ReductionWarning,
+                stacklevel=2,
+            )
+            r = q
+        V, W = self._right[:, :r], self._left[:, :r]
+        # Re-biorthogonalize: same subspaces, W^T V = I to rounding however small sigma_r is.
+        W = np.linalg.solve(W.T @ V, W.T).T
+        return Projection(
+            V, W, self.singular_values, self.kind, self.num_exact, self.exact_eigenvalues,
+            self.gramian_ranks, self._right, self._left,
+        )
+
+    def reduce(self, A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(W^T A V, W^T B, C V)``: (r, r), (r, m), (p, r)."""
+        A, B, C = as_matrix(A, "A"), as_matrix(B, "B"), as_matrix(C, "C")
+        return self.W.T @ A @ self.V, self.W.T @ B, C @ self.V
