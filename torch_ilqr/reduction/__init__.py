@@ -11,12 +11,15 @@ from torch_ilqr.reduction.balanced import (
     lqg_characteristic_values,
 )
 from torch_ilqr.reduction.projection import Projection, ReductionWarning
+from torch_ilqr.reduction.tustin import inverse_tustin, tustin
 
 __all__ = [
     "Projection",
     "ReductionWarning",
     "balanced_truncation",
     "hankel_singular_values",
+    "inverse_tustin",
     "lqg_balanced_truncation",
     "lqg_characteristic_values",
+    "tustin",
 ]
