@@ -1,6 +1,6 @@
 """torch_ilqr: batched iterative LQR with balanced-truncation model reduction."""
 
-from torch_ilqr import problems, systems
+from torch_ilqr import problems, reduction, systems
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics, discretize
 from torch_ilqr.lqr import LQRSolution, lqr, riccati_step
@@ -21,6 +21,7 @@ __all__ = [
     "lqr",
     "multistart",
     "problems",
+    "reduction",
     "riccati_step",
     "systems",
 ]

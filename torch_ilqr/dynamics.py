@@ -50,9 +50,13 @@ class DiscreteDynamics(nn.Module):
         self._step_fn = step_fn
         self._jacobian_fn = jacobian_fn
 
+    # True when step() solves for x_next and takes a starting ``guess`` (..., n): the solver's
+    # forward pass then passes its linear prediction X_{k+1} + A_k δx + B_k δu.
+    accepts_guess: bool = False
+
     # -- the map -------------------------------------------------------------------------
-    def step(self, x: Tensor, u: Tensor) -> Tensor:
-        """x (..., n), u (..., m) -> x_next (..., n)."""
+    def step(self, x: Tensor, u: Tensor, guess: Tensor | None = None) -> Tensor:
+        """x (..., n), u (..., m) -> x_next (..., n); ``guess`` is ignored by explicit maps."""
         if self._step_fn is None:
             raise NotImplementedError("DiscreteDynamics needs a step_fn or a step() override")
         return self._step_fn(x, u)
@@ -136,6 +140,10 @@ class DiscretizedSystem(DiscreteDynamics):
     def extra_repr(self) -> str:
         return f"dt={self.dt}, method={self.method!r}"
 
+    @property
+    def accepts_guess(self) -> bool:
+        return self.method == "backward_euler"
+
     def select(self, idx: Tensor) -> DiscretizedSystem:
         if not hasattr(self.system, "select"):
             return self
@@ -148,7 +156,7 @@ class DiscretizedSystem(DiscreteDynamics):
         return self.system.jacobians(x, u)
 
     # -- steps ---------------------------------------------------------------------------
-    def step(self, x: Tensor, u: Tensor) -> Tensor:
+    def step(self, x: Tensor, u: Tensor, guess: Tensor | None = None) -> Tensor:
         f, dt = self.system, self.dt
         if self.method == "euler":
             return x + dt * f(x, u)
@@ -158,35 +166,43 @@ class DiscretizedSystem(DiscreteDynamics):
             k3 = f(x + 0.5 * dt * k2, u)
             k4 = f(x + dt * k3, u)
             return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return self._implicit_step(x, u)
+        return self._implicit_step(x, u, guess)
 
-    def _implicit_step(self, x: Tensor, u: Tensor) -> Tensor:
-        """Backward Euler by Levenberg–Marquardt on r(y) = y − x − dt f(y, u), batched.
+    def _implicit_step(self, x: Tensor, u: Tensor, guess: Tensor | None = None) -> Tensor:
+        """Backward Euler: Newton on r(y) = y − x − dt f(y, u), batched, from ``guess`` or the
+        explicit Euler predictor.  A member whose Newton step does not reduce ‖r‖ switches to
+        Levenberg–Marquardt steps (JᵀJ + λI) δ = −Jᵀr with λ adapted per member.
 
         Leading dims are kept as they are (a stacked system reads its member dim from them).
         """
         f, dt = self.system, self.dt
         eye = torch.eye(x.shape[-1], dtype=x.dtype, device=x.device)
-        y = x + dt * f(x, u)  # explicit Euler predictor
+        y = x + dt * f(x, u) if guess is None else guess
         r = y - x - dt * f(y, u)
         rnorm = r.square().sum(-1)
-        lam = torch.zeros_like(rnorm)
+        lam = None  # per-member damping once a Newton step has failed
         tol = self.newton_tol * (1.0 + x.abs().amax(-1))
         for _ in range(self.newton_max_iter):
             done = r.abs().amax(-1) <= tol
             if bool(done.all()):
                 break
             J = eye - dt * self._fjac(y, u)[0]
-            JT = J.mT
-            H = JT @ J + lam[..., None, None] * eye
-            y_try = y - torch.linalg.solve(H, JT @ r.unsqueeze(-1)).squeeze(-1)
+            if lam is None:
+                delta = torch.linalg.solve(J, r.unsqueeze(-1)).squeeze(-1)
+            else:
+                JT = J.mT
+                H = JT @ J + lam[..., None, None] * eye
+                delta = torch.linalg.solve(H, JT @ r.unsqueeze(-1)).squeeze(-1)
+            y_try = y - delta
             r_try = y_try - x - dt * f(y_try, u)
             n_try = r_try.square().sum(-1)
             better = (n_try < rnorm) & ~done & torch.isfinite(n_try)
             y = torch.where(better[..., None], y_try, y)
             r = torch.where(better[..., None], r_try, r)
             rnorm = torch.where(better, n_try, rnorm)
-            lam = torch.where(better, lam * 0.1, torch.clamp(lam * 10.0, min=1e-10))
+            if lam is not None or not bool((better | done).all()):
+                lam = torch.zeros_like(rnorm) if lam is None else lam
+                lam = torch.where(better, lam * 0.1, torch.clamp(lam * 10.0, min=1e-10))
         failed = ~(r.abs().amax(-1) <= 10.0 * tol)
         return torch.where(failed[..., None], torch.full_like(y, float("nan")), y)
 

@@ -63,18 +63,30 @@ def backward_pass(
 
 
 def forward_pass(
-    dynamics: DiscreteDynamics, X: Tensor, U: Tensor, K: Tensor, k: Tensor, alpha: Tensor | float
+    dynamics: DiscreteDynamics, X: Tensor, U: Tensor, K: Tensor, k: Tensor, alpha: Tensor | float,
+    A: Tensor | None = None, Bu: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
-    """Roll out u_t = U_t + α k_t + K_t (x_t − X_t) from X_0. alpha float or (B,)."""
+    """Roll out u_t = U_t + α k_t + K_t (x_t − X_t) from X_0. alpha float or (B,).
+
+    With the Jacobians A, Bu of (X, U), implicit dynamics start their solve for x_{t+1} from
+    the linear prediction X_{t+1} + A_t δx_t + B_t δu_t.
+    """
     if isinstance(alpha, Tensor):
         alpha = alpha[:, None]
+    predict = A is not None and Bu is not None and dynamics.accepts_guess
     Xn = torch.empty_like(X)
     Un = torch.empty_like(U)
     x = X[:, 0]
     Xn[:, 0] = x
     for t in range(U.shape[1]):
-        u = U[:, t] + alpha * k[:, t] + (K[:, t] @ (x - X[:, t]).unsqueeze(-1)).squeeze(-1)
-        x = dynamics.step(x, u)
+        dx = (x - X[:, t]).unsqueeze(-1)
+        du = alpha * k[:, t] + (K[:, t] @ dx).squeeze(-1)
+        u = U[:, t] + du
+        if predict:
+            guess = X[:, t + 1] + (A[:, t] @ dx + Bu[:, t] @ du.unsqueeze(-1)).squeeze(-1)
+            x = dynamics.step(x, u, guess)
+        else:
+            x = dynamics.step(x, u)
         Un[:, t] = u
         Xn[:, t + 1] = x
     return Xn, Un
@@ -227,10 +239,11 @@ class ILQR(nn.Module):
             A, Bu = dyn_a.linearize(Xa, Ua)
             use_mu = self.line_search or self.regularization > 0
             bw = backward_pass(A, Bu, Xa, Ua, cost_a, mua if use_mu else None)
+            lin = (A, Bu)
             if self.line_search:
-                Xn, Un, Jn, st, mua = self._line_search(dyn_a, cost_a, Xa, Ua, Ja, bw, mua)
+                Xn, Un, Jn, st, mua = self._line_search(dyn_a, cost_a, Xa, Ua, Ja, bw, mua, lin)
             else:
-                Xn, Un, Jn, st = self._full_step(dyn_a, cost_a, Xa, Ua, Ja, bw)
+                Xn, Un, Jn, st = self._full_step(dyn_a, cost_a, Xa, Ua, Ja, bw, lin)
             if full:
                 X, U, J, status, mu = Xn, Un, Jn, st, mua
                 K, k = bw.K, bw.k
@@ -262,9 +275,9 @@ class ILQR(nn.Module):
     def _converged(self, J_old: Tensor, J_new: Tensor) -> Tensor:
         return (J_old - J_new).abs() <= self.tol * J_old.abs()
 
-    def _full_step(self, dyn, cost, X, U, J, bw):
+    def _full_step(self, dyn, cost, X, U, J, bw, lin):
         """Algorithm 1: accept the full step; a non-finite rollout stops the member."""
-        Xn, Un = forward_pass(dyn, X, U, bw.K, bw.k, 1.0)
+        Xn, Un = forward_pass(dyn, X, U, bw.K, bw.k, 1.0, *lin)
         Jn = cost.evaluate(Xn, Un)
         good = _finite_rows(Xn, Jn) & bw.ok
         status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
@@ -276,7 +289,7 @@ class ILQR(nn.Module):
         Un = torch.where(g[:, :, None], Un, U)
         return Xn, Un, torch.where(good, Jn, J), status
 
-    def _line_search(self, dyn, cost, X, U, J, bw, mu):
+    def _line_search(self, dyn, cost, X, U, J, bw, mu, lin):
         """Backtracking per member; then the Levenberg–Marquardt update of mu."""
         Xn, Un, Jn = X.clone(), U.clone(), J.clone()
         accepted = torch.zeros_like(J, dtype=torch.bool)
@@ -285,9 +298,10 @@ class ILQR(nn.Module):
             if trial.numel() == 0:
                 break
             everyone = trial.numel() == J.shape[0]
-            Xs, Us, Ks, ks = (X, U, bw.K, bw.k) if everyone else _rows(trial, X, U, bw.K, bw.k)
+            tensors = (X, U, bw.K, bw.k, *lin)
+            Xs, Us, Ks, ks, As, Bs = tensors if everyone else _rows(trial, *tensors)
             dyn_t, cost_t = (dyn, cost) if everyone else (dyn.select(trial), cost.select(trial))
-            Xt, Ut = forward_pass(dyn_t, Xs, Us, Ks, ks, alpha)
+            Xt, Ut = forward_pass(dyn_t, Xs, Us, Ks, ks, alpha, As, Bs)
             Jt = cost_t.evaluate(Xt, Ut)
             expected = 2.0 * alpha * bw.d1[trial] + alpha * alpha * bw.d2[trial]
             Jo = J[trial]
