@@ -35,12 +35,13 @@ def lqg_riccati_reference(A, B, C, R):
     return P, Q
 
 
-def reduce_bt(A, B, C, r, **kw):
-    return balanced_truncation(A, B, C, r, **kw)
+def reduce_bt(A, B, C, order, **kw):
+    return balanced_truncation(A, B, C, order, **kw)
 
 
-def reduce_lqgbt(A, B, C, r, **kw):
-    return lqg_balanced_truncation(A, B, C, r, R=np.diag(np.linspace(1.0, 3.0, B.shape[1])), **kw)
+def reduce_lqgbt(A, B, C, order, **kw):
+    R = np.diag(np.linspace(1.0, 3.0, np.shape(B)[1]))
+    return lqg_balanced_truncation(A, B, C, order, R=R, **kw)
 
 
 REDUCTIONS = {"bt": reduce_bt, "lqgbt": reduce_lqgbt}
@@ -129,8 +130,9 @@ def test_truncate_equals_direct_call(kind):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ReductionWarning)
         full = REDUCTIONS[kind](A, B, C, 20)
+    small = REDUCTIONS[kind](A, B, C, 2)
     for r in (1, 3, 9):
-        direct, cheap = REDUCTIONS[kind](A, B, C, r), full.truncate(r)
+        direct, cheap = REDUCTIONS[kind](A, B, C, r), (full if r == 9 else small).truncate(r)
         assert cheap.order == r
         np.testing.assert_allclose(cheap.V, direct.V, rtol=0, atol=1e-10 * np.abs(direct.V).max())
         np.testing.assert_allclose(cheap.W, direct.W, rtol=0, atol=1e-10 * np.abs(direct.W).max())
@@ -138,7 +140,10 @@ def test_truncate_equals_direct_call(kind):
 
 def test_torch_and_list_inputs():
     A, B, C = random_stable(8, 2, 1, seed=8)
+    copies = [M.copy() for M in (A, B, C)]
     ref = balanced_truncation(A, B, C, 3)
+    for M, M0 in zip((A, B, C), copies, strict=True):
+        np.testing.assert_array_equal(M, M0)  # inputs not mutated
     tt = balanced_truncation(*(torch.tensor(M, requires_grad=True) for M in (A, B, C)), 3)
     ll = lqg_balanced_truncation(A.tolist(), B.tolist(), C.tolist(), 3, R=torch.eye(2))
     np.testing.assert_array_equal(tt.V, ref.V)
@@ -200,6 +205,17 @@ def test_periodic_diffusion_mean_mode_then_pairs():
     for values in (s, lqg):
         np.testing.assert_allclose(values[1:11:2], values[2:12:2], rtol=1e-8)
         assert np.all(values[2:11:2] / values[3:12:2] > 1.1)  # distinct pairs
+
+
+def test_all_modes_marginal():
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])  # double integrator, a Jordan block
+    B, C = np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]])
+    proj = balanced_truncation(A, B, C, 2)
+    assert proj.num_exact == 2 and np.all(proj.singular_values == np.inf)
+    np.testing.assert_allclose(proj.W.T @ proj.V, np.eye(2), atol=1e-14)
+    w = OMEGAS[1:]
+    np.testing.assert_allclose(freqresp(*proj.reduce(A, B, C), w), freqresp(A, B, C, w), rtol=1e-12)
+    assert proj.error_bound() == 0.0 and proj.error_bound(1) == np.inf
 
 
 def test_unstable_modes_kept_exactly_with_warning():
@@ -266,10 +282,12 @@ BAD_INPUTS = [
     (dict(B=np.where(B5 > 0, np.nan, B5)), "B must be finite"),
     (dict(A=np.full((5, 5), np.inf)), "A must be finite"),
     (dict(C="abc"), "C must be a real array-like"),
+    (dict(B=B5 + 1j), "B must be a real array-like"),
     (dict(order=0), r"order must satisfy 1 <= order <= n = 5, got 0"),
     (dict(order=6), r"order must satisfy 1 <= order <= n = 5, got 6"),
     (dict(order=2.0), "order must be an integer"),
     (dict(order=True), "order must be an integer"),
+    (dict(rank_tol=-1.0), "rank_tol must be finite and > 0, got -1.0"),
 ]
 BAD_R = [
     (np.eye(3), r"R must have shape \(2, 2\), got \(3, 3\)"),
@@ -284,7 +302,13 @@ BAD_R = [
 def test_bad_inputs(kind, bad, message):
     args = dict(A=A5, B=B5, C=C5, order=2) | bad
     with pytest.raises(ValueError, match=message):
-        REDUCTIONS[kind](args["A"], args["B"], args["C"], args["order"])
+        REDUCTIONS[kind](**args)
+
+
+@pytest.mark.parametrize("tol", [0.0, np.inf, "small"])
+def test_bad_stability_tol(tol):
+    with pytest.raises(ValueError, match="stability_tol must be"):
+        balanced_truncation(A5, B5, C5, 2, stability_tol=tol)
 
 
 @pytest.mark.parametrize("R, message", BAD_R)

@@ -15,6 +15,8 @@ def as_matrix(value, name: str) -> np.ndarray:
     if hasattr(value, "detach"):  # a torch tensor, without importing torch
         value = value.detach().cpu().numpy()
     try:
+        if np.iscomplexobj(value):
+            raise TypeError
         M = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         msg = f"{name} must be a real array-like of numbers, got {type(value)!r}"

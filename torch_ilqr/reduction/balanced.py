@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from torch_ilqr.reduction._checks import check_order, check_spd, check_system
+from torch_ilqr.reduction._checks import check_order, check_positive, check_spd, check_system
 from torch_ilqr.reduction.gramians import lyapunov_pair, psd_factor, solve_riccati
 from torch_ilqr.reduction.projection import Projection, ReductionWarning
 
@@ -82,7 +82,13 @@ def _spectral_split(A, B, C, stability_tol: float) -> _Split:
     ``diag(T11, T22)``; its inverse transpose is ``[Z1 - Z2 X^T, Z2]``.
     """
     threshold = -stability_tol * np.linalg.norm(A, 1)
-    T, Z, k = scipy.linalg.schur(A, output="real", sort=lambda re, im: re >= threshold)
+    try:
+        T, Z, k = scipy.linalg.schur(A, output="real", sort=lambda re, im: re >= threshold)
+    except np.linalg.LinAlgError as exc:  # reordering broke an eigenvalue near the threshold
+        raise ValueError(
+            f"cannot order the Schur form of A at Re = {threshold:.3g}: {exc}; "
+            f"adjust stability_tol={stability_tol:g}"
+        ) from exc
     n = A.shape[0]
     T11, T12, T22 = T[:k, :k], T[:k, k:], T[k:, k:]
     X = np.zeros((k, n - k))
@@ -118,14 +124,13 @@ def _riccati_factors(R: np.ndarray) -> GramianFactors:
 
 def _balance(split: _Split, kind: str, factors: GramianFactors, rank_tol: float | None):
     """The square-root balancing of ``split``'s stable part, at the largest available order."""
-    n = split.Vu.shape[0]
-    k = split.Vu.shape[1]
-    rtol = n * _EPS if rank_tol is None else float(rank_tol)
+    n, k = split.Vu.shape
+    rtol = n * _EPS if rank_tol is None else rank_tol
     if k < n:
         Rc, Lo = factors(split.As, split.Bs, split.Cs, rtol)
         U, s, Yt = np.linalg.svd(Lo.T @ Rc, full_matrices=False)
-    else:
-        Rc = Lo = U = Yt = np.zeros((n, 0))
+    else:  # every mode is kept exactly
+        Rc = Lo = U = Yt = np.zeros((0, 0))
         s = np.zeros(0)
     q = int(np.count_nonzero(s > rtol * s[0])) if s.size else 0
     if k + q == 0:
@@ -163,7 +168,9 @@ def _reduce(kind, A, B, C, order, *, R=None, stability_tol=1e-8, rank_tol=None) 
     """
     A, B, C = check_system(A, B, C)
     order = None if order is None else check_order(order, A.shape[0])
+    rank_tol = None if rank_tol is None else check_positive(rank_tol, "rank_tol")
     if kind == "bt":
+        stability_tol = check_positive(stability_tol, "stability_tol")
         split = _spectral_split(A, B, C, stability_tol)
         _warn_unstable(split, stability_tol * np.linalg.norm(A, 1))
         factors = _lyapunov_factors
