@@ -9,11 +9,16 @@ reduction to order 25; the SciPy columns are only the two Gramian solves that a 
 (solve_continuous_lyapunov x2, solve_continuous_are x2), without factoring or SVD. On the
 Burgers model SciPy's Lyapunov solves return, without a warning, indefinite matrices (the
 equation is singular); they are timed anyway. Each time is the best of --repeats runs.
+
+On a shared machine, run with OPENBLAS_NUM_THREADS=1 (NumPy's and SciPy's OpenBLAS both read
+it): with another busy process on one of 2 cores, BT at n = 1000 took 51 s with two BLAS threads
+and 4.6 s with one. The output's header gives the load average and the setting.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -96,28 +101,34 @@ def main(argv=None) -> None:
                         help="skip SciPy's Riccati solver above this n (n = 1000 takes minutes)")
     args = parser.parse_args(argv)
 
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs,"
+          f" OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}", flush=True)
     rows, values = [], {}
     for n in args.sizes:
         repeats = args.repeats if n <= 500 else 1
         for name, (A, B, C, R) in (("random", random_stable(n)), ("burgers", burgers_linear(n))):
             t_bt, bt = best_time(repeats, balanced_truncation, A, B, C, ORDER)
             t_lqg, lqg = best_time(repeats, lqg_balanced_truncation, A, B, C, ORDER, R)
-            t_lyap, _ = best_time(repeats, scipy_lyapunov_pair, A, B, C)
+            t_lyap, scipy_gramians = best_time(repeats, scipy_lyapunov_pair, A, B, C)
             t_care = "skipped"
             if n <= args.scipy_care_max_n:
                 t_care = f"{best_time(repeats, scipy_riccati_pair, A, B, C, R)[0]:.3f}"
             rows.append(f"| {name} | {n} | {t_bt:.3f} | {t_lqg:.3f} | {t_lyap:.3f} | {t_care} |")
-            values[name, n] = bt.singular_values, lqg.singular_values
+            values[name, n] = bt.singular_values, lqg.singular_values, scipy_gramians
             print(f"done: {name} n={n}", flush=True)
 
-    print(f"\nTimes in seconds, reduction to order {ORDER}"
-          f" (best of {args.repeats}; 1 run above n = 500)\n")
+    print(f"\nTimes in seconds, reduction to order {ORDER} (best of {args.repeats}; 1 run above"
+          f" n = 500); load average now {os.getloadavg()[0]:.2f}\n")
     print("| problem | n | ours BT | ours LQG-BT | SciPy Lyapunov x2 | SciPy CARE x2 |")
     print("|---|---|---|---|---|---|")
     print("\n".join(rows))
     for n in args.sizes:
-        hsv, lqg = values["burgers", n]
-        print(f"\nBurgers n={n}, first 12 normalized Hankel singular values (inf: mean mode,"
+        hsv, lqg, (P, Q) = values["burgers", n]
+        ranges = [np.linalg.eigvalsh(0.5 * (X + X.T))[[0, -1]] for X in (P, Q)]
+        print(f"\nBurgers n={n}: SciPy's Lyapunov 'Gramians' have eigenvalues in"
+              f" [{ranges[0][0]:.3g}, {ranges[0][1]:.3g}] (P), [{ranges[1][0]:.3g},"
+              f" {ranges[1][1]:.3g}] (Q): the equations are singular")
+        print(f"Burgers n={n}, first 12 normalized Hankel singular values (inf: mean mode,"
               f" kept exactly):\n  {normalized(hsv)}")
         print(f"Burgers n={n}, first 12 normalized LQG characteristic values (R = 1e3 I):"
               f"\n  {normalized(lqg)}")

@@ -12,8 +12,10 @@ Both solvers run the scaled Newton iteration for the matrix sign function,
   the null space of ``sign(H) + I`` and equals ``range([I; X])`` (Roberts 1971; Byers 1987).
   The iteration runs on the symmetric ``J H`` so that the Hamiltonian structure is kept exactly.
 
-One n x n (Lyapunov) or 2n x 2n (Riccati) inverse per step, about 8-12 steps: O(n^3), against
-SciPy's Bartels-Stewart / Schur-vector solvers whose triangular phase is unblocked.
+One n x n (Lyapunov) or 2n x 2n (Riccati) inverse per step, 7-12 steps, all level-3 BLAS. At
+n = 1000 on 2 cores (benchmarks/bench_reduction.py) the whole BT takes ~3-4 s and LQG-BT ~12 s,
+against ~9 s for SciPy's two Bartels-Stewart Lyapunov solves and ~166 s for each of its
+Schur-vector Riccati solves.
 
 Every product and inverse here uses NumPy's BLAS on purpose. NumPy and SciPy wheels ship their
 own OpenBLAS builds; alternating between them in a loop makes their spinning thread pools fight

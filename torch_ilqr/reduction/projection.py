@@ -31,8 +31,8 @@ class Projection:
         invariant subspace kept exactly (BT only); the rest are balanced directions.
     singular_values : (n,)
         All Hankel singular values (``kind="bt"``) or LQG characteristic values
-        (``kind="lqgbt"``), descending; ``inf`` for the modes kept exactly, zeros past the
-        numerical rank.
+        (``kind="lqgbt"``), descending; ``inf`` for the modes kept exactly, 0 past the ranks
+        of the Gramian factors.
     kind : {"bt", "lqgbt"}
         Decides the error bound.
     num_exact : int
