@@ -67,14 +67,18 @@ def open_loop(cfg: DictConfig, out: Outputs, problem) -> dict:
     U = sine_inputs(problem, cfg.open_loop.amplitude)
     X, fom_time = timed(problem.dynamics.rollout, problem.x0, U)
     Y = problem.system.output(X)
-    errors, times, lifted = {}, {}, {}
+    errors, blowups, times, lifted = {}, {}, {}, {}
     for method in methods_of(cfg):
         proj, red_time = projection(problem, method, max(orders))
         rom = ti.problems.reduce(problem, [proj.truncate(r) for r in orders])
         Xr, rom_time = timed(rom.dynamics.rollout, rom.x0, U.expand(len(orders), *U.shape))
         Yr = rom.system.output(Xr)
+        finite = torch.isfinite(Yr).all(-1)  # (K, N+1): a quadratic ROM can blow up
         err = (Y - Yr).flatten(1).norm(dim=1) / Y.norm()
+        err = torch.where(finite.all(-1), err, torch.full_like(err, math.inf))
         errors[method] = {str(r): float(e) for r, e in zip(orders, err, strict=True)}
+        blowups[method] = {str(r): float(problem.times[int((~ok).nonzero()[0])])
+                           for r, ok in zip(orders, finite, strict=True) if not ok.all()}
         times[method] = {"reduction_s": red_time, "rom_rollout_s": rom_time}
         if cfg.open_loop.figure_order in orders:
             k = orders.index(cfg.open_loop.figure_order)
@@ -94,7 +98,10 @@ def open_loop(cfg: DictConfig, out: Outputs, problem) -> dict:
             out.scalar(f"open_loop/{method}_error", v, int(r))
     log.info("open-loop errors: %s", {m: {k: f"{v:.3g}" for k, v in e.items()}
                                       for m, e in errors.items()})
-    return {"errors": errors, "orders": orders, "fom_rollout_s": fom_time, "times": times}
+    if any(blowups.values()):
+        log.warning("ROMs that blew up (order: time): %s", blowups)
+    return {"errors": errors, "blowup_time": blowups, "orders": orders,
+            "fom_rollout_s": fom_time, "times": times, "fom_max_abs_state": float(X.abs().max())}
 
 
 def _fom_evaluation(problem, U: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

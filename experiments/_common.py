@@ -191,5 +191,5 @@ def main(config_name: str, run: Callable[[DictConfig, Path], dict]) -> None:
 
     # Hydra would name the job after this file; name it (and its dirs) after the app script
     if not any(a.startswith("hydra.job.name=") for a in sys.argv[1:]):
-        sys.argv.insert(1, f"hydra.job.name={Path(sys.argv[0]).stem}")
+        sys.argv.append(f"hydra.job.name={Path(sys.argv[0]).stem}")
     hydra.main(version_base="1.3", config_path=str(CONF), config_name=config_name)(_app)()

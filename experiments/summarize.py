@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 import statistics
 import sys
 from collections import defaultdict
@@ -63,10 +64,7 @@ def _number(v) -> float | None:
 
 def resolve_metric(row: dict, template: str):
     """``{rom.method}.fom_cost`` -> row['bt.fom_cost'] for a row with rom.method = bt."""
-    try:
-        key = template.format_map({k: v for k, v in row.items()})
-    except (KeyError, ValueError):
-        key = template
+    key = re.sub(r"\{([^}]+)\}", lambda m: str(row.get(m.group(1), m.group(0))), template)
     return row.get(key)
 
 

@@ -50,13 +50,15 @@ class DiscreteDynamics(nn.Module):
         self._step_fn = step_fn
         self._jacobian_fn = jacobian_fn
 
-    # True when step() solves for x_next and takes a starting ``guess`` (..., n): the solver's
-    # forward pass then passes its linear prediction X_{k+1} + A_k δx + B_k δu.
+    # True when step() solves for x_next and accepts ``guess`` (..., n) and ``nominal_A``
+    # (..., n, n), its Jacobian dF/dx at a nearby point: the solver's forward pass then passes
+    # its linear prediction X_{k+1} + A_k δx + B_k δu and A_k.
     accepts_guess: bool = False
 
     # -- the map -------------------------------------------------------------------------
-    def step(self, x: Tensor, u: Tensor, guess: Tensor | None = None) -> Tensor:
-        """x (..., n), u (..., m) -> x_next (..., n); ``guess`` is ignored by explicit maps."""
+    def step(self, x: Tensor, u: Tensor, guess: Tensor | None = None,
+             nominal_A: Tensor | None = None) -> Tensor:
+        """x (..., n), u (..., m) -> x_next (..., n); explicit maps ignore the hints."""
         if self._step_fn is None:
             raise NotImplementedError("DiscreteDynamics needs a step_fn or a step() override")
         return self._step_fn(x, u)
@@ -124,6 +126,7 @@ class DiscretizedSystem(DiscreteDynamics):
         *,
         newton_tol: float = 1e-12,
         newton_max_iter: int = 50,
+        chord_steps: int = 4,
     ):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
@@ -136,6 +139,7 @@ class DiscretizedSystem(DiscreteDynamics):
         self.method = method
         self.newton_tol = float(newton_tol)
         self.newton_max_iter = int(newton_max_iter)
+        self.chord_steps = int(chord_steps)
 
     def extra_repr(self) -> str:
         return f"dt={self.dt}, method={self.method!r}"
@@ -156,7 +160,8 @@ class DiscretizedSystem(DiscreteDynamics):
         return self.system.jacobians(x, u)
 
     # -- steps ---------------------------------------------------------------------------
-    def step(self, x: Tensor, u: Tensor, guess: Tensor | None = None) -> Tensor:
+    def step(self, x: Tensor, u: Tensor, guess: Tensor | None = None,
+             nominal_A: Tensor | None = None) -> Tensor:
         f, dt = self.system, self.dt
         if self.method == "euler":
             return x + dt * f(x, u)
@@ -166,44 +171,54 @@ class DiscretizedSystem(DiscreteDynamics):
             k3 = f(x + 0.5 * dt * k2, u)
             k4 = f(x + dt * k3, u)
             return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        return self._implicit_step(x, u, guess)
+        return self._implicit_step(x, u, guess, nominal_A)
 
-    def _implicit_step(self, x: Tensor, u: Tensor, guess: Tensor | None = None) -> Tensor:
-        """Backward Euler: Newton on r(y) = y − x − dt f(y, u), batched, from ``guess`` or the
-        explicit Euler predictor.  A member whose Newton step does not reduce ‖r‖ switches to
+    def _implicit_step(self, x: Tensor, u: Tensor, guess: Tensor | None = None,
+                       nominal_A: Tensor | None = None) -> Tensor:
+        """Backward Euler: solve r(y) = y − x − dt f(y, u) = 0, batched.
+
+        Starts from ``guess`` or the explicit Euler predictor.  With ``nominal_A`` — dx⁺/dx at
+        a nearby solution, which for backward Euler is (I − dt f_x)⁻¹, the inverse Newton
+        matrix there — the first corrections are chord steps y ← y − A r(y) (one product each).
+        Then Newton steps; a member whose step does not reduce ‖r‖ switches to
         Levenberg–Marquardt steps (JᵀJ + λI) δ = −Jᵀr with λ adapted per member.
-
-        Leading dims are kept as they are (a stacked system reads its member dim from them).
+        Leading dims are kept (a stacked system reads its member dim from them).
         """
         f, dt = self.system, self.dt
         eye = torch.eye(x.shape[-1], dtype=x.dtype, device=x.device)
         y = x + dt * f(x, u) if guess is None else guess
         r = y - x - dt * f(y, u)
-        rnorm = r.square().sum(-1)
+        rmax = r.abs().amax(-1)
         lam = None  # per-member damping once a Newton step has failed
+        chord = 0 if nominal_A is None else self.chord_steps
         tol = self.newton_tol * (1.0 + x.abs().amax(-1))
-        for _ in range(self.newton_max_iter):
-            done = r.abs().amax(-1) <= tol
-            if bool(done.all()):
+        for it in range(self.newton_max_iter):
+            # NaN compares false: a non-finite member counts as done, it cannot recover
+            if not bool((rmax > tol).any()):
                 break
-            J = eye - dt * self._fjac(y, u)[0]
-            if lam is None:
-                delta = torch.linalg.solve(J, r.unsqueeze(-1)).squeeze(-1)
+            if it < chord:
+                delta = (nominal_A @ r.unsqueeze(-1)).squeeze(-1)
             else:
-                JT = J.mT
-                H = JT @ J + lam[..., None, None] * eye
-                delta = torch.linalg.solve(H, JT @ r.unsqueeze(-1)).squeeze(-1)
+                J = eye - dt * self._fjac(y, u)[0]
+                if lam is None:
+                    delta = torch.linalg.solve(J, r.unsqueeze(-1)).squeeze(-1)
+                else:
+                    H = J.mT @ J + lam[..., None, None] * eye
+                    delta = torch.linalg.solve(H, J.mT @ r.unsqueeze(-1)).squeeze(-1)
             y_try = y - delta
             r_try = y_try - x - dt * f(y_try, u)
-            n_try = r_try.square().sum(-1)
-            better = (n_try < rnorm) & ~done & torch.isfinite(n_try)
+            m_try = r_try.abs().amax(-1)
+            better = m_try < rmax
             y = torch.where(better[..., None], y_try, y)
             r = torch.where(better[..., None], r_try, r)
-            rnorm = torch.where(better, n_try, rnorm)
-            if lam is not None or not bool((better | done).all()):
-                lam = torch.zeros_like(rnorm) if lam is None else lam
+            rmax = torch.where(better, m_try, rmax)
+            stalled = not bool((better | ~(rmax > tol)).all())
+            if it < chord:
+                chord = it + 1 if stalled else chord  # the chord stalled: go on with Newton
+            elif lam is not None or stalled:
+                lam = torch.zeros_like(rmax) if lam is None else lam
                 lam = torch.where(better, lam * 0.1, torch.clamp(lam * 10.0, min=1e-10))
-        failed = ~(r.abs().amax(-1) <= 10.0 * tol)
+        failed = ~(rmax <= 10.0 * tol)
         return torch.where(failed[..., None], torch.full_like(y, float("nan")), y)
 
     # -- Jacobians -----------------------------------------------------------------------

@@ -70,12 +70,21 @@ def plot_singular_values(values: Mapping[str, Sequence[float]], *, count: int = 
 
 def plot_errors_by_order(errors: Mapping[str, Mapping[int, float]], *,
                          title: str = "Open-loop output error", ax=None):
-    """Fig. 4.4: ||y − y_r|| / ||y|| against ROM order, one line per method."""
+    """Fig. 4.4: ||y − y_r|| / ||y|| against ROM order, one line per method.
+
+    An infinite error (the ROM blew up) is drawn as an x on the top edge.
+    """
     fig, ax = _axes(ax)
-    for name, by_order in errors.items():
-        orders = sorted(int(k) for k in by_order)
-        ax.semilogy(orders, [by_order[k] if k in by_order else by_order[str(k)] for k in orders],
-                    "o-", label=name)
+    for i, (name, by_order) in enumerate(errors.items()):
+        pairs = sorted((int(k), float(v)) for k, v in by_order.items())
+        done = [(r, e) for r, e in pairs if np.isfinite(e)]
+        if done:
+            ax.semilogy(*zip(*done, strict=True), "o-", color=f"C{i}", label=name)
+        blown = [r for r, e in pairs if not np.isfinite(e)]
+        if blown:
+            ax.plot(blown, [1.0] * len(blown), "x", ms=9, color=f"C{i}",
+                    transform=ax.get_xaxis_transform(), clip_on=False,
+                    label=f"{name}: ROM blew up")
     ax.set_xlabel("ROM order r")
     ax.set_ylabel("||y − y_r|| / ||y||")
     ax.set_title(title)

@@ -84,7 +84,7 @@ def forward_pass(
         u = U[:, t] + du
         if predict:
             guess = X[:, t + 1] + (A[:, t] @ dx + Bu[:, t] @ du.unsqueeze(-1)).squeeze(-1)
-            x = dynamics.step(x, u, guess)
+            x = dynamics.step(x, u, guess, A[:, t])
         else:
             x = dynamics.step(x, u)
         Un[:, t] = u

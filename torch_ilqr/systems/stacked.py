@@ -53,10 +53,20 @@ class StackedQuadraticSystem(ControlSystem):
         self.register_buffer("G3", torch.stack([_pad(s.G.dense(), (r, r, r)) for s in systems]))
         self.register_buffer("B", torch.stack([_pad(s.B, (r, m)) for s in systems]))
         self.register_buffer("C", torch.stack([_pad(s.C, (p, r)) for s in systems]))
+        self._derive()
         if all(hasattr(s, "V") for s in systems):
             n = systems[0].V.shape[0]
             self.register_buffer("V", torch.stack([_pad(s.V, (n, r)) for s in systems]))
             self.register_buffer("W", torch.stack([_pad(s.W, (n, r)) for s in systems]))
+
+    def _derive(self) -> None:
+        """Hot-path forms: F = [A | G3 as (r, r²) | B] acting on [x; x ⊗ x; u], and the
+        symmetrized Gs (K, r², r) with f_x = A + (Gs x).reshape(r, r)."""
+        K, r = self.A.shape[:2]
+        G2 = self.G3.reshape(K, r, r * r)
+        self.register_buffer("F", torch.cat([self.A, G2, self.B], dim=-1), persistent=False)
+        Gs = self.G3 + self.G3.transpose(-1, -2)
+        self.register_buffer("Gs", Gs.reshape(K, r * r, r), persistent=False)
 
     def extra_repr(self) -> str:
         return f"members={self.batch_size}, orders={self.orders.tolist()}"
@@ -68,8 +78,12 @@ class StackedQuadraticSystem(ControlSystem):
         new.output_dim = self.output_dim
         new.batch_size = int(idx.numel())
         for name, buf in self._buffers.items():
-            new.register_buffer(name, buf.index_select(0, idx.to(buf.device)))
+            new.register_buffer(name, buf.index_select(0, idx.to(buf.device)),
+                                persistent=name in self._persistent_names())
         return new
+
+    def _persistent_names(self) -> set[str]:
+        return {n for n in self._buffers if n not in self._non_persistent_buffers_set}
 
     @staticmethod
     def _members(x: Tensor, M: Tensor) -> Tensor:
@@ -77,16 +91,16 @@ class StackedQuadraticSystem(ControlSystem):
         return M.reshape(M.shape[0], *([1] * (x.ndim - 2)), *M.shape[1:])
 
     def forward(self, x: Tensor, u: Tensor) -> Tensor:
-        """x (K, ..., r), u (K, ..., m) -> (K, ..., r)."""
-        Ax = (self._members(x, self.A) @ x.unsqueeze(-1)).squeeze(-1)
-        Bu = (self._members(u, self.B) @ u.unsqueeze(-1)).squeeze(-1)
-        Gxx = torch.einsum("kijl,k...j,k...l->k...i", self.G3, x, x)
-        return Ax + Gxx + Bu
+        """x (K, ..., r), u (K, ..., m) -> (K, ..., r), as one product F [x; x ⊗ x; u]."""
+        xx = (x.unsqueeze(-1) * x.unsqueeze(-2)).flatten(-2)
+        z = torch.cat([x, xx, u.expand(*x.shape[:-1], u.shape[-1])], dim=-1)
+        return (self._members(z, self.F) @ z.unsqueeze(-1)).squeeze(-1)
 
     def jacobians(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         """f_x = A_k + G_k (x ⊗ I + I ⊗ x) (K, ..., r, r), f_u = B_k (K, ..., r, m)."""
-        G = self.G3 + self.G3.transpose(-1, -2)
-        fx = self._members(x, self.A) + torch.einsum("kijl,k...l->k...ij", G, x)
+        r = self.state_dim
+        Gx = (self._members(x, self.Gs) @ x.unsqueeze(-1)).reshape(*x.shape[:-1], r, r)
+        fx = self._members(x, self.A) + Gx
         fu = self._members(u, self.B).expand(*u.shape[:-1], *self.B.shape[1:])
         return fx, fu
 

@@ -1,0 +1,144 @@
+"""Every config composes; every app runs end to end in a subprocess with tiny overrides."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from torch_ilqr.config import register_configs
+
+REPO = Path(__file__).resolve().parents[1]
+CONF = REPO / "conf"
+APPS = ["pendulum", "two_link_arm", "burgers_hsv", "burgers_open_loop", "burgers_closed_loop",
+        "burgers"]
+TINY_BURGERS = ["system.n=24", "system.horizon=40", "rom.order=3", "rom.orders=[1,3]",
+                "closed_loop.fom_max_iter=3", "solver.max_iter=15", "solver.progress=false"]
+
+register_configs()
+
+
+def compose_app(name, overrides=()):
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
+        return compose(name, overrides=list(overrides))
+
+
+@pytest.mark.parametrize("app", APPS)
+def test_every_app_config_composes(app):
+    cfg = compose_app(app)
+    assert cfg.solver.tol > 0 and cfg.system.name in ("pendulum", "two_link_arm", "burgers")
+
+
+@pytest.mark.parametrize("group,options", [
+    ("system", ["pendulum", "two_link_arm", "burgers"]), ("solver", ["thesis", "robust"]),
+    ("rom", ["none", "bt", "lqgbt", "both"]), ("logger", ["tensorboard", "none"]),
+    ("experiment", ["quick", "thesis_linearization", "rom_sweep"])])
+def test_every_group_option_composes(group, options):
+    for option in options:
+        cfg = compose_app("burgers_closed_loop", [f"{group}={option}"])
+        assert cfg is not None
+
+
+def test_closed_loop_defaults_are_the_thesis_setup():
+    cfg = compose_app("burgers_closed_loop")
+    assert cfg.system.input_matrix == "point_sampled" and cfg.system.z0 == "sin"
+    assert cfg.rom.order == 5 and cfg.solver.tol == 3e-5 and not cfg.solver.line_search
+    assert cfg.solver.linearization == "consistent" and cfg.system.method == "backward_euler"
+    assert (cfg.system.n, cfg.system.m, cfg.system.viscosity) == (101, 5, 5e-4)
+
+
+@pytest.mark.parametrize("override", ["system.foo=1", "system.n=abc", "solver.tol=fast"])
+def test_schema_rejects_unknown_keys_and_wrong_types(override):
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException):
+        compose_app("burgers_closed_loop", [override])
+
+
+def run_app(app, *overrides, multirun=False, check=True):
+    env = dict(os.environ, PYTHONPATH=str(REPO), HYDRA_FULL_ERROR="1")
+    cmd = [sys.executable, str(REPO / "experiments" / f"{app}.py")]
+    cmd += (["-m"] if multirun else []) + list(overrides)
+    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{app} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    return proc
+
+
+def read_scalars(tb_dir: Path, tag: str) -> list[float]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(tb_dir), size_guidance={"scalars": 0})
+    ea.Reload()
+    return [e.value for e in ea.Scalars(tag)]
+
+
+@pytest.mark.subprocess
+@pytest.mark.parametrize("app", ["pendulum", "two_link_arm"])
+def test_low_dimensional_apps(app, tmp_path):
+    run_app(app, f"hydra.run.dir={tmp_path}")
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert res["converged"] and res["final_state_error"] < 1e-3
+    assert (tmp_path / f"fig4_{1 if app == 'pendulum' else 2}_{app}.png").exists()
+    costs = read_scalars(tmp_path / "tb", "ilqr/cost_best")
+    assert len(costs) == res["iterations"] + 1
+    assert costs == sorted(costs, reverse=True)  # decreasing every iteration
+    runs = [p for p in (tmp_path / "tb").rglob("events.out.tfevents.*")]
+    assert len(runs) == 1  # hparams went into the job's own run
+
+
+@pytest.mark.subprocess
+def test_burgers_main_job_tiny(tmp_path):
+    run_app("burgers", f"hydra.run.dir={tmp_path}", *TINY_BURGERS)
+    res = json.loads((tmp_path / "results.json").read_text())
+    cl = res["closed_loop"]
+    for m in ("bt", "lqgbt"):
+        assert cl[m]["fom_cost"] > 0 and cl[m]["rom_cost"] > 0 and cl[m]["iterations"] >= 1
+    assert set(res["open_loop"]["errors"]["bt"]) == {"1", "3"}
+    assert res["hsv"]["bt"]["num_exact"] == 1
+    assert "| BT ROM cost" in (tmp_path / "reproduction.md").read_text()
+    for fig in ("fig4_3a_bt_singular_values", "fig4_4_open_loop_errors", "fig4_7_cost",
+                "fig4_8_output_norm", "fig4_9_control_norm"):
+        assert (tmp_path / f"{fig}.png").exists()
+    rom = read_scalars(tmp_path / "tb", "closed_loop/bt/rom_cost/cost_best")
+    assert rom == sorted(rom, reverse=True)
+
+
+@pytest.mark.subprocess
+def test_closed_and_open_loop_apps_keys(tmp_path):
+    run_app("burgers_closed_loop", f"hydra.run.dir={tmp_path / 'cl'}", *TINY_BURGERS)
+    cl = json.loads((tmp_path / "cl" / "results.json").read_text())
+    for m in ("bt", "lqgbt"):
+        assert {"rom_cost", "fom_cost", "iterations", "converged", "wall_time_s"} <= set(cl[m])
+    assert {"cost", "iterations", "wall_time_s"} <= set(cl["fom_ilqr"])
+    run_app("burgers_open_loop", f"hydra.run.dir={tmp_path / 'ol'}", *TINY_BURGERS)
+    ol = json.loads((tmp_path / "ol" / "results.json").read_text())
+    assert set(ol["errors"]) == {"bt", "lqgbt"}
+    assert all(0 <= e < 10 for by in ol["errors"].values() for e in by.values())
+
+
+@pytest.mark.subprocess
+def test_library_rejection_exits_nonzero_with_its_message(tmp_path):
+    proc = run_app("burgers_closed_loop", f"hydra.run.dir={tmp_path}", *TINY_BURGERS,
+                   "rom.order=99", check=False)
+    assert proc.returncode != 0
+    assert "order" in proc.stderr and "24" in proc.stderr
+    assert json.loads((tmp_path / "results.json").read_text())["status"] == "failed"
+
+
+@pytest.mark.subprocess
+def test_two_job_multirun_and_summary(tmp_path):
+    sweep = tmp_path / "sweep"
+    run_app("burgers_closed_loop", f"hydra.sweep.dir={sweep}", *TINY_BURGERS,
+            "closed_loop.fom_baseline=false", "rom.method=bt,lqgbt", multirun=True)
+    jobs = sorted(p.parent.name for p in sweep.glob("*/results.json"))
+    assert len(jobs) == 2 and "rom.method=bt" in jobs[0] and "rom.method=lqgbt" in jobs[1]
+    proc = subprocess.run([sys.executable, str(REPO / "experiments" / "summarize.py"), str(sweep),
+                           "--x", "rom.order", "--group", "rom.method"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert (sweep / "summary.csv").exists() and (sweep / "summary.png").exists()
+    assert "| bt |" in (sweep / "summary.md").read_text()
