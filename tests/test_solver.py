@@ -63,6 +63,22 @@ def test_section_2_4_2_as_printed_stalls_after_one_step():
     assert float(rand.cost.min()) < float(res.cost) - 0.05
 
 
+def test_section_2_4_2_with_bilinear_coupling_needs_at_least_N_iterations():
+    """x_{k+1} = a x² + b u + d x u: f_x = 2a x + d u is nonzero where u moved, so iteration i
+    updates exactly u_{N-i} (and later ones) from zero: the cascade of Proposition 2."""
+    N = 10
+    toy = ti.systems.QuadraticStateLinearControl(torch.tensor([[0.5]]), torch.tensor([[1.0]]),
+                                                 D=torch.tensor([[1.0]]))
+    cost = ti.QuadraticCost(torch.zeros(1, 1), 0.1 * torch.eye(1), torch.eye(1),
+                            target=torch.tensor([2.0]))
+    for i in range(1, N + 1):
+        res = ti.ILQR(toy, cost, tol=1e-12, max_iter=i).solve(torch.zeros(1), torch.zeros(N, 1))
+        moved = (res.U[:, 0] != 0).nonzero().flatten().tolist()
+        assert moved == list(range(N - i, N)), (i, moved)
+    full = ti.ILQR(toy, cost, tol=1e-6).solve(torch.zeros(1), torch.zeros(N, 1))
+    assert full.converged and int(full.iterations) >= N
+
+
 def test_batch_equals_separate_solves():
     from tests.conftest import pendulum_problem
 

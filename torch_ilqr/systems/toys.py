@@ -43,12 +43,16 @@ class LinearStateQuadraticControl(DiscreteDynamics):
 
 
 class QuadraticStateLinearControl(DiscreteDynamics):
-    """Eq. (2.26): x_{k+1} = (x_kᵀ A_i x_k)_i + B u_k.  A (n, n, n), or (n, n) for n=1; B (n, m).
+    """Eq. (2.26): x_{k+1} = (x_kᵀ A_i x_k)_i + B u_k [+ (x_kᵀ D_i u_k)_i].
 
-    Its state Jacobian (A_i + A_iᵀ) x vanishes at x = 0 (Sec. 2.4.2).
+    A (n, n, n), or (n, n) for n=1; B (n, m); D (n, n, m) an optional bilinear coupling.
+    Its state Jacobian (A_i + A_iᵀ) x + D_i u vanishes at x = 0, u = 0 (Sec. 2.4.2).  Without
+    D, a zero start changes only u_{N-1} and then stops (Proposition 2 does not hold as
+    printed: A_k stays 0 for k < N).  With D the Jacobian grows wherever u moved, so
+    iteration i reaches u_{N-i}: the >= N iterations the thesis describes.
     """
 
-    def __init__(self, A, B):
+    def __init__(self, A, B, D=None):
         A = as_tensor(A, "A")
         B = as_tensor(B, "B", dtype=A.dtype)
         if A.ndim == 2:
@@ -58,15 +62,24 @@ class QuadraticStateLinearControl(DiscreteDynamics):
         if B.ndim == 1:
             B = B.unsqueeze(0)
         check_shape(B, "B", (n, None))
-        check_finite(A, "A")
-        check_finite(B, "B")
-        super().__init__(state_dim=n, control_dim=B.shape[1])
+        m = B.shape[1]
+        D = torch.zeros(n, n, m, dtype=A.dtype) if D is None else as_tensor(D, "D", dtype=A.dtype)
+        if D.ndim == 2 and n == 1:
+            D = D.unsqueeze(0)
+        check_shape(D, "D", (n, n, m))
+        for t, name in ((A, "A"), (B, "B"), (D, "D")):
+            check_finite(t, name)
+        super().__init__(state_dim=n, control_dim=m)
         self.register_buffer("A", A)
         self.register_buffer("B", B)
+        self.register_buffer("D", D)
 
     def step(self, x: Tensor, u: Tensor) -> Tensor:
-        return torch.einsum("...j,ijk,...k->...i", x, self.A, x) + u @ self.B.mT
+        quad = torch.einsum("...j,ijk,...k->...i", x, self.A, x)
+        return quad + u @ self.B.mT + torch.einsum("...j,ijl,...l->...i", x, self.D, u)
 
     def step_jacobians(self, x, u, x_next=None):
         fx = torch.einsum("ijk,...k->...ij", self.A + self.A.mT, x)
-        return fx, self.B.expand(*x.shape[:-1], *self.B.shape)
+        fx = fx + torch.einsum("ijl,...l->...ij", self.D, u)
+        fu = self.B + torch.einsum("...j,ijl->...il", x, self.D)
+        return fx, fu
