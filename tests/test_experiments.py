@@ -130,10 +130,12 @@ def test_library_rejection_exits_nonzero_with_its_message(tmp_path):
 
 
 @pytest.mark.subprocess
-def test_two_job_multirun_and_summary(tmp_path):
+@pytest.mark.parametrize("launcher", ["basic", "local_processes"])
+def test_two_job_multirun_and_summary(tmp_path, launcher):
     sweep = tmp_path / "sweep"
     run_app("burgers_closed_loop", f"hydra.sweep.dir={sweep}", *TINY_BURGERS,
-            "closed_loop.fom_baseline=false", "rom.method=bt,lqgbt", multirun=True)
+            "closed_loop.fom_baseline=false", "rom.method=bt,lqgbt", f"hydra/launcher={launcher}",
+            multirun=True)
     jobs = sorted(p.parent.name for p in sweep.glob("*/results.json"))
     assert len(jobs) == 2 and "rom.method=bt" in jobs[0] and "rom.method=lqgbt" in jobs[1]
     proc = subprocess.run([sys.executable, str(REPO / "experiments" / "summarize.py"), str(sweep),

@@ -4,6 +4,7 @@ import pytest
 import torch
 
 import torch_ilqr as ti
+from torch_ilqr.lqr import augment, augmented_riccati_step, stage_cost_matrix
 from tests.conftest import random_controllable
 
 
@@ -78,3 +79,26 @@ def test_lqr_bad_input(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         ti.lqr(**args)
+
+
+@pytest.mark.parametrize("with_mu", [False, True])
+def test_augmented_step_equals_the_thesis_form(with_mu):
+    """One step in homogeneous coordinates == eqs. (2.16)-(2.18) written out (riccati_step)."""
+    g = torch.Generator().manual_seed(7)
+    Bn, n, m = 4, 3, 2
+    L = torch.randn(Bn, n, n, generator=g)
+    S = L @ L.mT
+    s = torch.randn(Bn, n, generator=g)
+    A, B = torch.randn(Bn, n, n, generator=g), torch.randn(Bn, n, m, generator=g)
+    Q, R = torch.eye(n) * 0.7, torch.eye(m) * 0.2
+    qx, ru = torch.randn(Bn, n, generator=g), torch.randn(Bn, m, generator=g)
+    mu = torch.full((Bn,), 0.3) if with_mu else None
+    ref = ti.riccati_step(S, s, A, B, Q, R, qx, ru, mu)
+    St = torch.zeros(Bn, n + 1, n + 1)
+    St[:, 0, 1:], St[:, 1:, 0], St[:, 1:, 1:] = s, s, S
+    aug = augmented_riccati_step(
+        St, augment(A, B), stage_cost_matrix(Q, R),
+        torch.cat([qx, ru], -1), mu)
+    for got, want in ((aug.S[:, 1:, 1:], ref.S), (aug.S[:, 1:, 0], ref.s), (aug.G[..., 1:], ref.K),
+                      (aug.G[..., 0], ref.k), (aug.d1, ref.d1), (aug.d2, ref.d2)):
+        torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)

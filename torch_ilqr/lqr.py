@@ -70,6 +70,69 @@ def riccati_step(
     return RiccatiStep(S_new, s_new, K, k, d1, d2, info == 0)
 
 
+def augment(A: Tensor, B: Tensor) -> Tensor:
+    """F̃ (..., 1+n, 1+n+m) = [[1, 0, 0], [0, A, B]], so that [1; x⁺] = F̃ [1; x; u]."""
+    n, m = A.shape[-1], B.shape[-1]
+    F = A.new_zeros(*A.shape[:-2], 1 + n, 1 + n + m)
+    F[..., 0, 0] = 1.0
+    F[..., 1:, 1 : 1 + n] = A
+    F[..., 1:, 1 + n :] = B
+    return F
+
+
+def stage_cost_matrix(Q: Tensor, R: Tensor) -> Tensor:
+    """blockdiag(0, Q, R) (..., 1+n+m, 1+n+m); Q, R shared or per member."""
+    n, m = Q.shape[-1], R.shape[-1]
+    lead = torch.broadcast_shapes(Q.shape[:-2], R.shape[:-2])
+    L = Q.new_zeros(*lead, 1 + n + m, 1 + n + m)
+    L[..., 1 : 1 + n, 1 : 1 + n] = Q
+    L[..., 1 + n :, 1 + n :] = R
+    return L
+
+
+@dataclass(frozen=True)
+class AugmentedStep:
+    S: Tensor   # (..., 1+n, 1+n) [[c, sᵀ], [s, S]] at step k
+    G: Tensor   # (..., m, 1+n)   [k | K]: u = ū + k + K (x − x̄)
+    d1: Tensor  # (...) kᵀ Q_u
+    d2: Tensor  # (...) kᵀ Q_uu k
+    ok: Tensor  # (...) bool, Q_uu (+ shift) positive definite
+
+
+def augmented_riccati_step(
+    S: Tensor, F: Tensor, L: Tensor, g: Tensor, mu: Tensor | None = None
+) -> AugmentedStep:
+    """The step of ``riccati_step`` in homogeneous coordinates [1; δx; δu].
+
+    S (..., 1+n, 1+n) the augmented value matrix at k+1, F = augment(A_k, B_k), L =
+    stage_cost_matrix(Q, R), g (..., n+m) = [Q (x_k − x*_r); R u_k].  Then
+    H = FᵀSF + L (+ g in row and column 0) holds Q_x, Q_u, Q_xx, Q_ux, Q_uu at once, the gains
+    are one solve, and S_k one product: S_k = H_x̃x̃ + H_ux̃ᵀ [k | K].
+    """
+    n1 = S.shape[-1]
+    H = F.mT @ (S @ F) + L
+    H[..., 0, 1:] += g
+    H[..., 1:, 0] += g
+    Quu = H[..., n1:, n1:]
+    rhs = H[..., n1:, :n1]  # [Q_u | Q_ux]
+    Quu_reg = Quu
+    if mu is not None:
+        m = Quu.shape[-1]
+        shift = mu * Quu.diagonal(dim1=-2, dim2=-1).sum(-1) / m
+        Quu_reg = Quu + shift[..., None, None] * torch.eye(m, dtype=Quu.dtype, device=Quu.device)
+    chol, info = torch.linalg.cholesky_ex(Quu_reg)
+    G = -torch.cholesky_solve(rhs, chol)
+    d1 = (G[..., 0] * rhs[..., 0]).sum(-1)
+    if mu is None:  # exact minimizer: K̃ᵀ Q_uu K̃ = −K̃ᵀ H_ux̃
+        S_new = H[..., :n1, :n1] + rhs.mT @ G
+        d2 = -d1
+    else:  # consistent with the shifted gains (Tassa, Erez & Todorov 2012, eq. 11)
+        QG = Quu @ G
+        S_new = H[..., :n1, :n1] + G.mT @ (QG + rhs) + rhs.mT @ G
+        d2 = (G[..., 0] * QG[..., 0]).sum(-1)
+    return AugmentedStep(0.5 * (S_new + S_new.mT), G, d1, d2, info == 0)
+
+
 @dataclass(frozen=True)
 class LQRSolution:
     """Finite-horizon LQR: u_k = −K_k x_k.  K (..., N, m, n), P (..., N+1, n, n)."""
@@ -131,13 +194,14 @@ def lqr(A, B, Q, R, Qf, N: int) -> LQRSolution:
                          f"{tuple(Qf.shape)}, {tuple(R.shape)}")
     lead = torch.broadcast_shapes(A.shape[:-3] if A.ndim > 2 else (), B.shape[:-3] if B.ndim > 2
                                   else ())
-    S = Qf.expand(*lead, n, n)
-    s = torch.zeros(*lead, n, dtype=A.dtype, device=A.device)
-    zx, zu = torch.zeros_like(s), torch.zeros(*lead, m, dtype=A.dtype, device=A.device)
-    Ks, Ps = [], [S]
+    S = Q.new_zeros(*lead, 1 + n, 1 + n)
+    S[..., 1:, 1:] = Qf
+    L = stage_cost_matrix(Q, R)
+    g = Q.new_zeros(*lead, n + m)
+    Ks, Ps = [], [S[..., 1:, 1:]]
     for k in reversed(range(N)):
-        step = riccati_step(S, s, _at(A, k), _at(B, k), Q, R, zx, zu)
+        step = augmented_riccati_step(S, augment(_at(A, k), _at(B, k)), L, g)
         S = step.S
-        Ks.append(-step.K)
-        Ps.append(S)
+        Ks.append(-step.G[..., 1:])
+        Ps.append(S[..., 1:, 1:])
     return LQRSolution(torch.stack(Ks[::-1], -3), torch.stack(Ps[::-1], -3), A, B)

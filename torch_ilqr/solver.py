@@ -18,48 +18,80 @@ from torch import Tensor, nn
 from torch_ilqr._validation import as_tensor, check_finite
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
-from torch_ilqr.lqr import riccati_step
+from torch_ilqr.lqr import augment, augmented_riccati_step, stage_cost_matrix
 from torch_ilqr.result import ILQRResult, Status
 
 DEFAULT_ALPHAS = tuple(0.5**i for i in range(10))
 
 
+# Precompute the augmented Jacobians of all steps when they take at most this many entries;
+# beyond it (large n) they are built step by step, which costs nothing next to the products.
+AUGMENT_ALL_MAX_ENTRIES = 2**25
+
+
 @dataclass(frozen=True)
 class BackwardPass:
-    K: Tensor   # (B, N, m, n)
-    k: Tensor   # (B, N, m)
+    G: Tensor   # (B, N, m, 1+n) [k | K] per step
     d1: Tensor  # (B,) Σ kᵀ Q_u
     d2: Tensor  # (B,) Σ kᵀ Q_uu k
-    ok: Tensor  # (B,) bool, every Q_uu was positive definite
+    ok: Tensor  # (B,) bool, every Q_uu was positive definite and everything stayed finite
     finite: Tensor  # (B,) bool, gains and value function stayed finite
+
+    @property
+    def K(self) -> Tensor:
+        """(B, N, m, n) feedback gains."""
+        return self.G[..., 1:]
+
+    @property
+    def k(self) -> Tensor:
+        """(B, N, m) feed-forward terms."""
+        return self.G[..., 0]
 
     def expected_change(self, alpha: Tensor | float) -> Tensor:
         """Model-predicted change of J (full scale) for step size alpha: 2αd1 + α²d2."""
         return 2.0 * alpha * self.d1 + alpha * alpha * self.d2
 
 
+class _Jacobians:
+    """A_k, B_k of every step, handed out in the augmented form augment(A_k, B_k)."""
+
+    def __init__(self, A: Tensor, Bu: Tensor):
+        self.A, self.Bu = A, Bu
+        entries = A.shape[0] * A.shape[1] * (A.shape[-1] + 1) * (A.shape[-1] + Bu.shape[-1] + 1)
+        self.all = augment(A, Bu) if entries <= AUGMENT_ALL_MAX_ENTRIES else None
+
+    def __getitem__(self, t: int) -> Tensor:
+        return self.all[:, t] if self.all is not None else augment(self.A[:, t], self.Bu[:, t])
+
+
 def backward_pass(
     A: Tensor, Bu: Tensor, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tensor | None = None
 ) -> BackwardPass:
     """Riccati sweep about (X, U). A (B,N,n,n), Bu (B,N,n,m), X (B,N+1,n), U (B,N,m)."""
-    Bn, N, n = A.shape[0], A.shape[1], A.shape[-1]
-    m = Bu.shape[-1]
-    qx, ru, s = cost.gradients(X, U)
-    S = cost.Qf.expand(Bn, n, n)
-    K = X.new_empty(Bn, N, m, n)
-    k = X.new_empty(Bn, N, m)
-    d1 = X.new_zeros(Bn)
-    d2 = X.new_zeros(Bn)
-    ok = torch.ones(Bn, dtype=torch.bool, device=X.device)
+    return _backward(_Jacobians(A, Bu), X, U, cost, mu)
+
+
+def _backward(F: _Jacobians, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tensor | None):
+    Bn, N, m = U.shape
+    n = X.shape[-1]
+    qx, ru, sN = cost.gradients(X, U)
+    g = torch.cat([qx, ru], dim=-1)
+    L = stage_cost_matrix(cost.Q, cost.R)
+    S = X.new_zeros(Bn, 1 + n, 1 + n)
+    S[:, 0, 1:] = sN
+    S[:, 1:, 0] = sN
+    S[:, 1:, 1:] = cost.Qf
+    G = X.new_empty(Bn, N, m, 1 + n)
+    d1 = X.new_empty(Bn, N)
+    d2 = X.new_empty(Bn, N)
+    ok = torch.empty(Bn, N, dtype=torch.bool, device=X.device)
     for t in reversed(range(N)):
-        st = riccati_step(S, s, A[:, t], Bu[:, t], cost.Q, cost.R, qx[:, t], ru[:, t], mu)
-        S, s = st.S, st.s
-        K[:, t], k[:, t] = st.K, st.k
-        d1 += st.d1
-        d2 += st.d2
-        ok &= st.ok
-    finite = _finite_rows(K, k) & torch.isfinite(d1 + d2)
-    return BackwardPass(K, k, d1, d2, ok & finite, finite)
+        st = augmented_riccati_step(S, F[t], L, g[:, t], mu)
+        S = st.S
+        G[:, t], d1[:, t], d2[:, t], ok[:, t] = st.G, st.d1, st.d2, st.ok
+    d1, d2 = d1.sum(-1), d2.sum(-1)
+    finite = _finite_rows(G) & torch.isfinite(d1 + d2)
+    return BackwardPass(G, d1, d2, ok.all(-1) & finite, finite)
 
 
 def forward_pass(
@@ -71,20 +103,28 @@ def forward_pass(
     With the Jacobians A, Bu of (X, U), implicit dynamics start their solve for x_{t+1} from
     the linear prediction X_{t+1} + A_t δx_t + B_t δu_t.
     """
-    if isinstance(alpha, Tensor):
-        alpha = alpha[:, None]
-    predict = A is not None and Bu is not None and dynamics.accepts_guess
+    F = None if A is None or Bu is None else _Jacobians(A, Bu)
+    return _forward(dynamics, X, U, torch.cat([k.unsqueeze(-1), K], dim=-1), alpha, F)
+
+
+def _forward(dynamics, X: Tensor, U: Tensor, G: Tensor, alpha, F: _Jacobians | None):
+    """u_t = U_t + G_t [α; x_t − X_t], G = [k | K] (B, N, m, 1+n)."""
+    Bn = X.shape[0]
+    a = alpha[:, None] if isinstance(alpha, Tensor) else X.new_full((Bn, 1), float(alpha))
+    predict = F is not None and dynamics.accepts_guess
     Xn = torch.empty_like(X)
     Un = torch.empty_like(U)
     x = X[:, 0]
     Xn[:, 0] = x
     for t in range(U.shape[1]):
-        dx = (x - X[:, t]).unsqueeze(-1)
-        du = alpha * k[:, t] + (K[:, t] @ dx).squeeze(-1)
+        z = torch.cat([a, x - X[:, t]], dim=-1).unsqueeze(-1)  # [α; δx]
+        du = (G[:, t] @ z).squeeze(-1)
         u = U[:, t] + du
         if predict:
-            guess = X[:, t + 1] + (A[:, t] @ dx + Bu[:, t] @ du.unsqueeze(-1)).squeeze(-1)
-            x = dynamics.step(x, u, guess, A[:, t])
+            Ft = F[t]  # X_{t+1} + [A_t B_t] [δx; δu]
+            dxu = torch.cat([z[:, 1:, 0], du], dim=-1).unsqueeze(-1)
+            guess = X[:, t + 1] + (Ft[:, 1:, 1:] @ dxu).squeeze(-1)
+            x = dynamics.step(x, u, guess, Ft[:, 1:, 1 : 1 + x.shape[-1]])
         else:
             x = dynamics.step(x, u)
         Un[:, t] = u
@@ -223,8 +263,7 @@ class ILQR(nn.Module):
         status[~_finite_rows(X, J)] = int(Status.DIVERGED)
         iters = torch.zeros(Bt, dtype=torch.long, device=x0.device)
         mu = torch.full((Bt,), self.regularization, dtype=x0.dtype, device=x0.device)
-        K = X.new_zeros(Bt, U.shape[1], U.shape[2], X.shape[2])
-        k = torch.zeros_like(U)
+        G = X.new_zeros(Bt, U.shape[1], U.shape[2], 1 + X.shape[2])  # [k | K] per step
         history = [J.clone()]
         if logger is not None:
             logger.on_iteration(0, J, {"active": Bt, "mu": mu})
@@ -236,20 +275,17 @@ class ILQR(nn.Module):
             full = idx.numel() == Bt
             Xa, Ua, Ja, mua = (X, U, J, mu) if full else _rows(idx, X, U, J, mu)
             dyn_a, cost_a = (dyn, cost) if full else (dyn.select(idx), cost.select(idx))
-            A, Bu = dyn_a.linearize(Xa, Ua)
+            jac = _Jacobians(*dyn_a.linearize(Xa, Ua))
             use_mu = self.line_search or self.regularization > 0
-            bw = backward_pass(A, Bu, Xa, Ua, cost_a, mua if use_mu else None)
-            lin = (A, Bu)
+            bw = _backward(jac, Xa, Ua, cost_a, mua if use_mu else None)
             if self.line_search:
-                Xn, Un, Jn, st, mua = self._line_search(dyn_a, cost_a, Xa, Ua, Ja, bw, mua, lin)
+                Xn, Un, Jn, st, mua = self._line_search(dyn_a, cost_a, Xa, Ua, Ja, bw, mua, jac)
             else:
-                Xn, Un, Jn, st = self._full_step(dyn_a, cost_a, Xa, Ua, Ja, bw, lin)
+                Xn, Un, Jn, st = self._full_step(dyn_a, cost_a, Xa, Ua, Ja, bw, jac)
             if full:
-                X, U, J, status, mu = Xn, Un, Jn, st, mua
-                K, k = bw.K, bw.k
+                X, U, J, status, mu, G = Xn, Un, Jn, st, mua, bw.G
             else:
-                X[idx], U[idx], J[idx], status[idx], mu[idx] = Xn, Un, Jn, st, mua
-                K[idx], k[idx] = bw.K, bw.k
+                X[idx], U[idx], J[idx], status[idx], mu[idx], G[idx] = Xn, Un, Jn, st, mua, bw.G
             iters[idx] += 1
             history.append(J.clone())
             if logger is not None:
@@ -262,7 +298,7 @@ class ILQR(nn.Module):
         status[status == int(Status.RUNNING)] = int(Status.MAX_ITER)
         result = ILQRResult(
             X=X, U=U, cost=J, iterations=iters, converged=status == int(Status.CONVERGED),
-            cost_history=torch.stack(history), K=K, k=k, status=status,
+            cost_history=torch.stack(history), K=G[..., 1:], k=G[..., 0], status=status,
             wall_time=time.perf_counter() - start,
         )
         if logger is not None:
@@ -275,9 +311,9 @@ class ILQR(nn.Module):
     def _converged(self, J_old: Tensor, J_new: Tensor) -> Tensor:
         return (J_old - J_new).abs() <= self.tol * J_old.abs()
 
-    def _full_step(self, dyn, cost, X, U, J, bw, lin):
+    def _full_step(self, dyn, cost, X, U, J, bw, jac):
         """Algorithm 1: accept the full step; a non-finite rollout stops the member."""
-        Xn, Un = forward_pass(dyn, X, U, bw.K, bw.k, 1.0, *lin)
+        Xn, Un = _forward(dyn, X, U, bw.G, 1.0, jac)
         Jn = cost.evaluate(Xn, Un)
         good = _finite_rows(Xn, Jn) & bw.ok
         status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
@@ -289,7 +325,7 @@ class ILQR(nn.Module):
         Un = torch.where(g[:, :, None], Un, U)
         return Xn, Un, torch.where(good, Jn, J), status
 
-    def _line_search(self, dyn, cost, X, U, J, bw, mu, lin):
+    def _line_search(self, dyn, cost, X, U, J, bw, mu, jac):
         """Backtracking per member; then the Levenberg–Marquardt update of mu."""
         Xn, Un, Jn = X.clone(), U.clone(), J.clone()
         accepted = torch.zeros_like(J, dtype=torch.bool)
@@ -298,10 +334,11 @@ class ILQR(nn.Module):
             if trial.numel() == 0:
                 break
             everyone = trial.numel() == J.shape[0]
-            tensors = (X, U, bw.K, bw.k, *lin)
-            Xs, Us, Ks, ks, As, Bs = tensors if everyone else _rows(trial, *tensors)
+            tensors = (X, U, bw.G, jac.A, jac.Bu)
+            Xs, Us, Gs, As, Bs = tensors if everyone else _rows(trial, *tensors)
             dyn_t, cost_t = (dyn, cost) if everyone else (dyn.select(trial), cost.select(trial))
-            Xt, Ut = forward_pass(dyn_t, Xs, Us, Ks, ks, alpha, As, Bs)
+            jac_t = jac if everyone else _Jacobians(As, Bs)
+            Xt, Ut = _forward(dyn_t, Xs, Us, Gs, alpha, jac_t)
             Jt = cost_t.evaluate(Xt, Ut)
             expected = 2.0 * alpha * bw.d1[trial] + alpha * alpha * bw.d2[trial]
             Jo = J[trial]
