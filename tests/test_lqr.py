@@ -4,8 +4,8 @@ import pytest
 import torch
 
 import torch_ilqr as ti
-from torch_ilqr.lqr import augment, augmented_riccati_step, stage_cost_matrix
 from tests.conftest import random_controllable
+from torch_ilqr.lqr import augment, augmented_riccati_step, stage_cost_matrix
 
 
 def stacked_optimum(As, Bs, Q, R, Qf, x0):
