@@ -185,37 +185,50 @@ class DiscretizedSystem(DiscreteDynamics):
         Leading dims are kept (a stacked system reads its member dim from them).
         """
         f, dt = self.system, self.dt
-        eye = torch.eye(x.shape[-1], dtype=x.dtype, device=x.device)
+
+        def residual(y: Tensor) -> tuple[Tensor, Tensor]:
+            r = y - x - dt * f(y, u)
+            return r, r.abs().amax(-1)
+
         y = x + dt * f(x, u) if guess is None else guess
-        r = y - x - dt * f(y, u)
-        rmax = r.abs().amax(-1)
-        lam = None  # per-member damping once a Newton step has failed
-        chord = 0 if nominal_A is None else self.chord_steps
+        r, rmax = residual(y)
         tol = self.newton_tol * (1.0 + x.abs().amax(-1))
-        for it in range(self.newton_max_iter):
-            # NaN compares false: a non-finite member counts as done, it cannot recover
+        # NaN compares false below: a non-finite member counts as done (it cannot recover)
+        if nominal_A is not None:  # chord steps; any member whose residual grows ends them
+            for _ in range(self.chord_steps):
+                if not bool((rmax > tol).any()):
+                    return y
+                y_new = y - (nominal_A @ r.unsqueeze(-1)).squeeze(-1)
+                r_new, rmax_new = residual(y_new)
+                if not bool((rmax_new <= rmax).all()):
+                    keep = (rmax_new < rmax).unsqueeze(-1)
+                    y, r = torch.where(keep, y_new, y), torch.where(keep, r_new, r)
+                    rmax = torch.minimum(rmax, rmax_new)
+                    break
+                y, r, rmax = y_new, r_new, rmax_new
+        return self._newton(x, u, y, r, rmax, tol, residual)
+
+    def _newton(self, x, u, y, r, rmax, tol, residual) -> Tensor:
+        """Newton steps from y; a member whose step does not reduce max|r| switches to
+        Levenberg–Marquardt steps (JᵀJ + λI) δ = −Jᵀr with λ adapted per member."""
+        eye = torch.eye(x.shape[-1], dtype=x.dtype, device=x.device)
+        lam = None
+        for _ in range(self.newton_max_iter):
             if not bool((rmax > tol).any()):
                 break
-            if it < chord:
-                delta = (nominal_A @ r.unsqueeze(-1)).squeeze(-1)
+            J = eye - self.dt * self._fjac(y, u)[0]
+            if lam is None:
+                delta = torch.linalg.solve(J, r.unsqueeze(-1)).squeeze(-1)
             else:
-                J = eye - dt * self._fjac(y, u)[0]
-                if lam is None:
-                    delta = torch.linalg.solve(J, r.unsqueeze(-1)).squeeze(-1)
-                else:
-                    H = J.mT @ J + lam[..., None, None] * eye
-                    delta = torch.linalg.solve(H, J.mT @ r.unsqueeze(-1)).squeeze(-1)
+                H = J.mT @ J + lam[..., None, None] * eye
+                delta = torch.linalg.solve(H, J.mT @ r.unsqueeze(-1)).squeeze(-1)
             y_try = y - delta
-            r_try = y_try - x - dt * f(y_try, u)
-            m_try = r_try.abs().amax(-1)
+            r_try, m_try = residual(y_try)
             better = m_try < rmax
             y = torch.where(better[..., None], y_try, y)
             r = torch.where(better[..., None], r_try, r)
             rmax = torch.where(better, m_try, rmax)
-            stalled = not bool((better | ~(rmax > tol)).all())
-            if it < chord:
-                chord = it + 1 if stalled else chord  # the chord stalled: go on with Newton
-            elif lam is not None or stalled:
+            if lam is not None or not bool((better | ~(rmax > tol)).all()):
                 lam = torch.zeros_like(rmax) if lam is None else lam
                 lam = torch.where(better, lam * 0.1, torch.clamp(lam * 10.0, min=1e-10))
         failed = ~(rmax <= 10.0 * tol)

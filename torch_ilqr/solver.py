@@ -53,15 +53,17 @@ class BackwardPass:
 
 
 class _Jacobians:
-    """A_k, B_k of every step, handed out in the augmented form augment(A_k, B_k)."""
+    """A_k, B_k of every step, handed out per step in the augmented form augment(A_k, B_k)."""
 
     def __init__(self, A: Tensor, Bu: Tensor):
         self.A, self.Bu = A, Bu
         entries = A.shape[0] * A.shape[1] * (A.shape[-1] + 1) * (A.shape[-1] + Bu.shape[-1] + 1)
-        self.all = augment(A, Bu) if entries <= AUGMENT_ALL_MAX_ENTRIES else None
+        self._steps = augment(A, Bu).unbind(1) if entries <= AUGMENT_ALL_MAX_ENTRIES else None
 
     def __getitem__(self, t: int) -> Tensor:
-        return self.all[:, t] if self.all is not None else augment(self.A[:, t], self.Bu[:, t])
+        if self._steps is not None:
+            return self._steps[t]
+        return augment(self.A[:, t], self.Bu[:, t])
 
 
 def backward_pass(
@@ -75,23 +77,22 @@ def _backward(F: _Jacobians, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tens
     Bn, N, m = U.shape
     n = X.shape[-1]
     qx, ru, sN = cost.gradients(X, U)
-    g = torch.cat([qx, ru], dim=-1)
+    g = torch.cat([qx, ru], dim=-1).unbind(1)
     L = stage_cost_matrix(cost.Q, cost.R)
     S = X.new_zeros(Bn, 1 + n, 1 + n)
     S[:, 0, 1:] = sN
     S[:, 1:, 0] = sN
     S[:, 1:, 1:] = cost.Qf
-    G = X.new_empty(Bn, N, m, 1 + n)
-    d1 = X.new_empty(Bn, N)
-    d2 = X.new_empty(Bn, N)
-    ok = torch.empty(Bn, N, dtype=torch.bool, device=X.device)
+    steps = [None] * N
     for t in reversed(range(N)):
-        st = augmented_riccati_step(S, F[t], L, g[:, t], mu)
-        S = st.S
-        G[:, t], d1[:, t], d2[:, t], ok[:, t] = st.G, st.d1, st.d2, st.ok
-    d1, d2 = d1.sum(-1), d2.sum(-1)
+        steps[t] = augmented_riccati_step(S, F[t], L, g[t], mu)
+        S = steps[t].S
+    G = torch.stack([st.G for st in steps], dim=1)
+    d1 = torch.stack([st.d1 for st in steps], dim=-1).sum(-1)
+    d2 = torch.stack([st.d2 for st in steps], dim=-1).sum(-1)
+    ok = torch.stack([st.ok for st in steps], dim=-1).all(-1)
     finite = _finite_rows(G) & torch.isfinite(d1 + d2)
-    return BackwardPass(G, d1, d2, ok.all(-1) & finite, finite)
+    return BackwardPass(G, d1, d2, ok & finite, finite)
 
 
 def forward_pass(
@@ -109,27 +110,26 @@ def forward_pass(
 
 def _forward(dynamics, X: Tensor, U: Tensor, G: Tensor, alpha, F: _Jacobians | None):
     """u_t = U_t + G_t [α; x_t − X_t], G = [k | K] (B, N, m, 1+n)."""
-    Bn = X.shape[0]
+    Bn, N = U.shape[:2]
+    n = X.shape[-1]
     a = alpha[:, None] if isinstance(alpha, Tensor) else X.new_full((Bn, 1), float(alpha))
     predict = F is not None and dynamics.accepts_guess
-    Xn = torch.empty_like(X)
-    Un = torch.empty_like(U)
-    x = X[:, 0]
-    Xn[:, 0] = x
-    for t in range(U.shape[1]):
-        z = torch.cat([a, x - X[:, t]], dim=-1).unsqueeze(-1)  # [α; δx]
-        du = (G[:, t] @ z).squeeze(-1)
-        u = U[:, t] + du
-        if predict:
-            Ft = F[t]  # X_{t+1} + [A_t B_t] [δx; δu]
-            dxu = torch.cat([z[:, 1:, 0], du], dim=-1).unsqueeze(-1)
-            guess = X[:, t + 1] + (Ft[:, 1:, 1:] @ dxu).squeeze(-1)
-            x = dynamics.step(x, u, guess, Ft[:, 1:, 1 : 1 + x.shape[-1]])
+    Xs, Us, Gs = X.unbind(1), U.unbind(1), G.unbind(1)
+    x = Xs[0]
+    xs, us = [x], []
+    for t in range(N):
+        z = torch.cat([a, x - Xs[t]], dim=-1).unsqueeze(-1)  # [α; δx]
+        du = (Gs[t] @ z).squeeze(-1)
+        u = Us[t] + du
+        if predict:  # x_{t+1} ≈ X_{t+1} + [A_t B_t] [δx; δu]
+            Ft = F[t][:, 1:, 1:]
+            dxu = torch.cat([z[:, 1:], du.unsqueeze(-1)], dim=1)
+            x = dynamics.step(x, u, Xs[t + 1] + (Ft @ dxu).squeeze(-1), Ft[..., :n])
         else:
             x = dynamics.step(x, u)
-        Un[:, t] = u
-        Xn[:, t + 1] = x
-    return Xn, Un
+        xs.append(x)
+        us.append(u)
+    return torch.stack(xs, dim=1), torch.stack(us, dim=1)
 
 
 def _rows(idx: Tensor, *tensors: Tensor) -> tuple[Tensor, ...]:
