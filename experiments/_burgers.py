@@ -67,22 +67,25 @@ def open_loop(cfg: DictConfig, out: Outputs, problem) -> dict:
     U = sine_inputs(problem, cfg.open_loop.amplitude)
     X, fom_time = timed(problem.dynamics.rollout, problem.x0, U)
     Y = problem.system.output(X)
-    errors, blowups, times, lifted = {}, {}, {}, {}
+    errors, blowups, lifted, projs, members, red_times = {}, {}, {}, [], [], {}
     for method in methods_of(cfg):
-        proj, red_time = projection(problem, method, max(orders))
-        rom = ti.problems.reduce(problem, [proj.truncate(r) for r in orders])
-        Xr, rom_time = timed(rom.dynamics.rollout, rom.x0, U.expand(len(orders), *U.shape))
-        Yr = rom.system.output(Xr)
-        finite = torch.isfinite(Yr).all(-1)  # (K, N+1): a quadratic ROM can blow up
-        err = (Y - Yr).flatten(1).norm(dim=1) / Y.norm()
-        err = torch.where(finite.all(-1), err, torch.full_like(err, math.inf))
-        errors[method] = {str(r): float(e) for r, e in zip(orders, err, strict=True)}
-        blowups[method] = {str(r): float(problem.times[int((~ok).nonzero()[0])])
-                           for r, ok in zip(orders, finite, strict=True) if not ok.all()}
-        times[method] = {"reduction_s": red_time, "rom_rollout_s": rom_time}
-        if cfg.open_loop.figure_order in orders:
-            k = orders.index(cfg.open_loop.figure_order)
+        proj, red_times[method] = projection(problem, method, max(orders))
+        projs += [proj.truncate(r) for r in orders]
+        members += [(method, r) for r in orders]
+    rom = ti.problems.reduce(problem, projs)
+    Xr, rom_time = timed(rom.dynamics.rollout, rom.x0, U.expand(len(members), *U.shape))
+    Yr = rom.system.output(Xr)
+    finite = torch.isfinite(Yr).all(-1)  # (K, N+1): a quadratic ROM can blow up
+    err = (Y - Yr).flatten(1).norm(dim=1) / Y.norm()
+    err = torch.where(finite.all(-1), err, torch.full_like(err, math.inf))
+    for k, (method, r) in enumerate(members):
+        errors.setdefault(method, {})[str(r)] = float(err[k])
+        if not finite[k].all():
+            first = int((~finite[k]).nonzero()[0])
+            blowups.setdefault(method, {})[str(r)] = float(problem.times[first])
+        if r == cfg.open_loop.figure_order:
             lifted[method] = rom.system.lift(Xr)[k]
+    times = {"reduction_s": red_times, "rom_batch_rollout_s": rom_time}
     xi = problem.system.nodes
     out.figure(plotting.plot_errors_by_order(
         {m.upper(): {int(k): v for k, v in e.items()} for m, e in errors.items()},
@@ -111,36 +114,47 @@ def _fom_evaluation(problem, U: torch.Tensor) -> tuple[torch.Tensor, torch.Tenso
 
 
 def closed_loop(cfg: DictConfig, out: Outputs, problem, tag: str = "closed_loop") -> dict:
-    """Figs. 4.7-4.9: iLQR on the ROMs, the controls applied to the FOM, and the FOM baseline."""
+    """Figs. 4.7-4.9: iLQR on the ROMs, the controls applied to the FOM, and the FOM baseline.
+
+    Every (method, order) pair is one member of a single zero-padded batch.
+    """
     orders = sorted({int(r) for r in cfg.rom.orders} | {int(cfg.rom.order)})
+    methods = methods_of(cfg)
     results: dict = {"orders": orders, "linearization": cfg.solver.linearization}
+    projs, members, red_times = [], [], {}
+    for method in methods:
+        proj, red_times[method] = projection(problem, method, max(orders))
+        projs += [proj.truncate(r) for r in orders]
+        members += [(method, r) for r in orders]
+    rom = ti.problems.reduce(problem, projs)
+    res = solve(rom, cfg, logger=out.solver_logger(f"{tag}/rom_cost"))
+    X_fom, J_fom = _fom_evaluation(problem, res.U)
     histories, fom_costs, y_norms, u_norms = {}, {}, {}, {}
-    for method in methods_of(cfg):
-        proj, red_time = projection(problem, method, max(orders))
-        projs = [proj.truncate(r) for r in orders]
-        rom = ti.problems.reduce(problem, projs)
-        res = solve(rom, cfg, logger=out.solver_logger(f"{tag}/{method}/rom_cost"))
-        X_fom, J_fom = _fom_evaluation(problem, res.U)
+    for method in methods:
         by_order = {}
-        for k, r in enumerate(orders):
+        for r in orders:
+            k = members.index((method, r))
             by_order[str(r)] = {
                 "rom_cost": float(res.cost[k]), "fom_cost": float(J_fom[k]),
                 "iterations": int(res.iterations[k]), "converged": bool(res.converged[k]),
                 "status": res.statuses()[k].name.lower(),
             }
+        k = members.index((method, int(cfg.rom.order)))
         main = by_order[str(cfg.rom.order)]
-        k = orders.index(int(cfg.rom.order))
         results[method] = {**main, "order": int(cfg.rom.order), "wall_time_s": res.wall_time,
-                           "reduction_time_s": red_time,
-                           "cost_history": res.cost_history[:, k], "by_order": by_order}
-        histories[method.upper()] = res.cost_history[: int(res.iterations[k]) + 1, k]
+                           "reduction_time_s": red_times[method],
+                           "cost_history": res.cost_history[: main["iterations"] + 1, k],
+                           "by_order": by_order}
+        histories[method.upper()] = res.cost_history[: main["iterations"] + 1, k]
         fom_costs[method.upper()] = main["fom_cost"]
         y_norms[method.upper()] = problem.system.output(X_fom[k]).norm(dim=-1)
         u_norms[method.upper()] = res.U[k].norm(dim=-1)
         out.scalar(f"{tag}/{method}/fom_cost", main["fom_cost"], main["iterations"])
-        log.info("%s r=%d: ROM cost %.4g, FOM cost %.4g, %d iterations (%s), %.2f s", method,
+        log.info("%s r=%d: ROM cost %.4g, FOM cost %.4g, %d iterations (%s)", method,
                  cfg.rom.order, main["rom_cost"], main["fom_cost"], main["iterations"],
-                 main["status"], res.wall_time)
+                 main["status"])
+    log.info("%d ROMs solved as one batch in %.2f s", len(members), res.wall_time)
+    results["batch_wall_time_s"] = res.wall_time
     X0 = problem.dynamics.rollout(problem.x0, problem.zero_controls())
     y_norms["uncontrolled"] = problem.system.output(X0).norm(dim=-1)
     results["uncontrolled_cost"] = float(problem.cost.evaluate(X0, problem.zero_controls()))

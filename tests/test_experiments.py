@@ -103,7 +103,7 @@ def test_burgers_main_job_tiny(tmp_path):
     for fig in ("fig4_3a_bt_singular_values", "fig4_4_open_loop_errors", "fig4_7_cost",
                 "fig4_8_output_norm", "fig4_9_control_norm"):
         assert (tmp_path / f"{fig}.png").exists()
-    rom = read_scalars(tmp_path / "tb", "closed_loop/bt/rom_cost/cost_best")
+    rom = read_scalars(tmp_path / "tb", "closed_loop/rom_cost/cost/member_0")  # BT, order 1
     assert rom == sorted(rom, reverse=True)
 
 
