@@ -144,3 +144,21 @@ def test_two_job_multirun_and_summary(tmp_path, launcher):
     assert proc.returncode == 0, proc.stderr
     assert (sweep / "summary.csv").exists() and (sweep / "summary.png").exists()
     assert "| bt |" in (sweep / "summary.md").read_text()
+
+
+@pytest.mark.subprocess
+def test_a_failing_job_does_not_lose_the_others(tmp_path):
+    sweep = tmp_path / "sweep"
+    tiny = [o for o in TINY_BURGERS if not o.startswith("rom.order=")]
+    proc = run_app("burgers_closed_loop", f"hydra.sweep.dir={sweep}", *tiny,
+                   "closed_loop.fom_baseline=false", "rom.order=3,99", multirun=True,
+                   check=False)
+    assert proc.returncode != 0  # Hydra reports the failure at the end
+    results = {p.parent.name: json.loads(p.read_text()) for p in sweep.glob("*/results.json")}
+    assert len(results) == 2
+    ok = [r for name, r in results.items() if "rom.order=3," in name + ","]
+    failed = [r for name, r in results.items() if "rom.order=99" in name]
+    assert ok[0]["bt"]["fom_cost"] > 0 and failed[0]["status"] == "failed"
+    summary = subprocess.run([sys.executable, str(REPO / "experiments" / "summarize.py"),
+                              str(sweep)], capture_output=True, text=True, timeout=120)
+    assert summary.returncode == 0 and "1 failed" in summary.stdout

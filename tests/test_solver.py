@@ -140,3 +140,48 @@ def test_result_shapes_batched_and_unbatched():
     assert many.K.shape == (5, 20, 1, 2) and many.status.shape == (5,)
     assert many.cost_history.shape[1] == 5
     assert one.statuses()[0] is ti.Status.MAX_ITER and "max_iter" in ti.Status.MAX_ITER.message
+
+
+def test_memory_budget_chunks_equal_one_batch():
+    from tests.conftest import pendulum_problem
+
+    dyn, cost, x0, _ = pendulum_problem(N=40, dt=0.025)
+    U0 = torch.randn(10, 40, 1, generator=torch.Generator().manual_seed(5))
+    whole = ti.ILQR(dyn, cost, tol=1e-8, line_search=True).solve(x0, U0)
+    solver = ti.ILQR(dyn, cost, tol=1e-8, line_search=True, memory_budget=1)
+    per = solver.bytes_per_member(40)
+    solver.memory_budget = 3 * per  # chunks of 3, 3, 3, 1 members
+    assert solver.chunk_size(40) == 3
+    chunked = solver.solve(x0, U0)
+    torch.testing.assert_close(chunked.U, whole.U, rtol=0, atol=1e-12)
+    torch.testing.assert_close(chunked.cost, whole.cost, rtol=1e-14, atol=0)
+    assert torch.equal(chunked.iterations, whole.iterations)
+    assert chunked.cost_history.shape == whole.cost_history.shape
+    with pytest.raises(ValueError, match="memory_budget must be > 0"):
+        ti.ILQR(dyn, cost, memory_budget=0)
+
+
+def test_multistart_keeps_the_best_of_the_batch():
+    from tests.conftest import pendulum_problem
+
+    dyn, cost, x0, U0 = pendulum_problem(N=50, dt=0.02)
+    solver = ti.ILQR(dyn, cost, tol=1e-8, line_search=True)
+    best, index, batch = ti.multistart(solver, x0, U0, 6, scale=3.0,
+                                       generator=torch.Generator().manual_seed(0))
+    assert batch.cost.shape == (7,) and torch.equal(batch.U[0], solver.solve(x0, U0).U)
+    assert float(best.cost) == float(batch.cost[batch.converged].min())
+    torch.testing.assert_close(best.U, batch.U[index])
+
+
+@pytest.mark.parametrize("device", ["cpu"] + (["cuda"] if torch.cuda.is_available() else []))
+def test_float32_solves_with_looser_tolerance(device):
+    from tests.conftest import pendulum_problem
+
+    dyn, cost, x0, U0 = pendulum_problem()
+    ref = ti.ILQR(dyn, cost, tol=1e-6).solve(x0, U0)
+    res = ti.ILQR(dyn.to(device), cost.to(device), tol=1e-4).solve(
+        x0.to(device, torch.float32), U0.to(device, torch.float32))
+    assert res.X.dtype == torch.float32 and res.X.device.type == device
+    assert res.converged
+    torch.testing.assert_close(res.cost.double().cpu(), ref.cost, rtol=1e-3, atol=0)
+    torch.testing.assert_close(res.U.double().cpu(), ref.U, rtol=0, atol=2e-2)

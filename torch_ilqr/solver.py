@@ -8,6 +8,7 @@ regularization, and members that stopped cost no further work.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -180,6 +181,7 @@ class ILQR(nn.Module):
         reg_max: float = 1e8,
         logger=None,
         progress: bool = False,
+        memory_budget: float | None = None,
     ):
         super().__init__()
         for attr in ("state_dim", "control_dim", "step", "linearize"):
@@ -214,6 +216,9 @@ class ILQR(nn.Module):
         self.reg_max = float(reg_max)
         self.logger = logger
         self.progress = progress
+        if memory_budget is not None and not memory_budget > 0:
+            raise ValueError(f"memory_budget must be > 0 bytes or None, got {memory_budget}")
+        self.memory_budget = memory_budget
 
     def extra_repr(self) -> str:
         return (f"tol={self.tol}, max_iter={self.max_iter}, line_search={self.line_search}, "
@@ -250,12 +255,52 @@ class ILQR(nn.Module):
     # -- the algorithm ---------------------------------------------------------------------
     @torch.no_grad()
     def solve(self, x0, U0, *, logger=None, progress: bool | None = None) -> ILQRResult:
-        """Solve from x0 (n,) or (B, n) with initial controls U0 (N, m) or (B, N, m)."""
+        """Solve from x0 (n,) or (B, n) with initial controls U0 (N, m) or (B, N, m).
+
+        With ``memory_budget`` (bytes) a batch whose per-iteration storage (Jacobians, gains,
+        trajectories: about ``bytes_per_member`` each) exceeds it is solved in chunks of
+        members, one after the other; results are identical to one batch.
+        """
         start = time.perf_counter()
         x0, U, unbatched = self._batch_inputs(x0, U0)
         logger = self.logger if logger is None else logger
         progress = self.progress if progress is None else progress
-        dyn, cost = self.dynamics, self.cost.like(x0)
+        chunk = self.chunk_size(U.shape[1], x0.element_size())
+        if chunk < x0.shape[0]:
+            result = self._solve_in_chunks(x0, U, chunk, logger, progress)
+        else:
+            result = self._solve_batch(x0, U, self.dynamics, self.cost.like(x0), logger,
+                                       progress)
+        result = dataclasses.replace(result, wall_time=time.perf_counter() - start)
+        return result.squeeze_batch() if unbatched else result
+
+    def bytes_per_member(self, horizon: int, itemsize: int = 8) -> int:
+        """Storage one member needs per iteration: Jacobians, their augmented copy, gains."""
+        n, m = self.dynamics.state_dim, self.dynamics.control_dim
+        return itemsize * horizon * (n * (n + m) + (n + 1) * (n + m + 1) + m * (n + 1) + 4 * n)
+
+    def chunk_size(self, horizon: int, itemsize: int = 8) -> int:
+        """Members per chunk under ``memory_budget`` (a huge number without a budget)."""
+        if self.memory_budget is None:
+            return 2**62
+        return max(1, int(self.memory_budget // self.bytes_per_member(horizon, itemsize)))
+
+    def _solve_in_chunks(self, x0, U, chunk, logger, progress) -> ILQRResult:
+        parts = []
+        for lo in range(0, x0.shape[0], chunk):
+            idx = torch.arange(lo, min(lo + chunk, x0.shape[0]), device=x0.device)
+            dyn, cost = self.dynamics.select(idx), self.cost.like(x0).select(idx)
+            parts.append(self._solve_batch(x0[idx], U[idx], dyn, cost, logger, progress))
+        rows = max(p.cost_history.shape[0] for p in parts)
+        history = torch.cat([torch.cat([p.cost_history, p.cost_history[-1:].expand(
+            rows - p.cost_history.shape[0], -1)]) for p in parts], dim=1)
+        merged = {f.name: torch.cat([getattr(p, f.name) for p in parts])
+                  for f in dataclasses.fields(ILQRResult)
+                  if f.name not in ("cost_history", "wall_time")}
+        return ILQRResult(**merged, cost_history=history)
+
+    def _solve_batch(self, x0, U, dyn, cost, logger, progress) -> ILQRResult:
+        start = time.perf_counter()
         Bt = x0.shape[0]
         X = dyn.rollout(x0, U)
         J = cost.evaluate(X, U)
@@ -303,7 +348,7 @@ class ILQR(nn.Module):
         )
         if logger is not None:
             logger.on_finish(result)
-        return result.squeeze_batch() if unbatched else result
+        return result
 
     def forward(self, x0, U0) -> ILQRResult:
         return self.solve(x0, U0)
