@@ -37,6 +37,15 @@ SEED = 20240
 PERTURBATION = 0.01
 
 
+def _namespace(x):
+    """numpy, or torch for a torch tensor: the models below run on either (peers use torch)."""
+    if isinstance(x, np.ndarray):
+        return np
+    import torch
+
+    return torch
+
+
 @dataclass(frozen=True)
 class Pendulum:
     """x1' = x2, x2' = g/l sin x1 − μ/(m l²) x2 + u/(m l²).  x (..., 2), u (..., 1)."""
@@ -51,39 +60,62 @@ class Pendulum:
         ml2 = self.mass * self.length**2
         return self.gravity / self.length, self.friction / ml2, 1.0 / ml2
 
-    def rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        a, c, b = self.coefficients()
-        return np.stack([x[..., 1], a * np.sin(x[..., 0]) - c * x[..., 1] + b * u[..., 0]], -1)
+    def map_arrays(self, convert) -> Pendulum:
+        return self
 
-    def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """f_x (..., 2, 2), f_u (..., 2, 1)."""
+    def rhs(self, x, u):
+        xp = _namespace(x)
         a, c, b = self.coefficients()
-        fx = np.zeros((*x.shape[:-1], 2, 2))
-        fx[..., 0, 1] = 1.0
-        fx[..., 1, 0] = a * np.cos(x[..., 0])
-        fx[..., 1, 1] = -c
-        fu = np.zeros((*x.shape[:-1], 2, 1))
-        fu[..., 1, 0] = b
-        return fx, fu
+        return xp.stack([x[..., 1], a * xp.sin(x[..., 0]) - c * x[..., 1] + b * u[..., 0]], -1)
+
+    def jacobians(self, x, u):
+        """f_x (..., 2, 2), f_u (..., 2, 1)."""
+        xp = _namespace(x)
+        a, c, b = self.coefficients()
+        zero = 0.0 * x[..., 0]
+        fx = xp.stack([xp.stack([zero, zero + 1.0], -1),
+                       xp.stack([a * xp.cos(x[..., 0]), zero - c], -1)], -2)
+        return fx, xp.stack([zero, zero + b], -1)[..., None]
 
 
 @dataclass(frozen=True)
 class QuadraticModel:
-    """xdot = A x + G(x ⊗ x) + B u; A (n, n), G (n, n, n) dense, B (n, m)."""
+    """xdot = A x + G(x ⊗ x) + B u; A (n, n), G (n, n, n) dense, B (n, m).
+
+    ``G2`` (n², n) = G.reshape(n², n) and ``Gs2`` (n², n) = (G + Gᵀ⁽ʲᵏ⁾).reshape(n², n) are
+    precomputed, so that G x and the Jacobian's Σ_k (G[:, :, k] + G[:, k, :]) x_k are matmuls.
+    """
 
     A: np.ndarray
     G: np.ndarray
     B: np.ndarray
+    G2: np.ndarray = field(init=False, repr=False, compare=False)
+    Gs2: np.ndarray = field(init=False, repr=False, compare=False)
 
-    def rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        Gx = np.einsum("ijk,...k->...ij", self.G, x)
-        return x @ self.A.T + np.einsum("...ij,...j->...i", Gx, x) + u @ self.B.T
+    def __post_init__(self):
+        xp, n = _namespace(self.G), self.G.shape[0]
+        object.__setattr__(self, "G2", self.G.reshape(n * n, n))
+        Gs = self.G + xp.swapaxes(self.G, 1, 2)
+        object.__setattr__(self, "Gs2", Gs.reshape(n * n, n))
 
-    def jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def map_arrays(self, convert) -> QuadraticModel:
+        """The same model with every matrix passed through ``convert`` (e.g. to torch)."""
+        return QuadraticModel(convert(self.A), convert(self.G), convert(self.B))
+
+    def _contract(self, G2, x):
+        """(..., n, n) with [i, j] = Σ_k G[i, j, k] x_k for G2 = G.reshape(n², n)."""
+        n = self.A.shape[0]
+        return (x @ G2.T).reshape(*x.shape[:-1], n, n)
+
+    def rhs(self, x, u):
+        q = (self._contract(self.G2, x) @ x[..., None])[..., 0]
+        return x @ self.A.T + q + u @ self.B.T
+
+    def jacobians(self, x, u):
         """f_x = A + Σ_k (G[:, :, k] + G[:, k, :]) x_k (..., n, n), f_u = B (..., n, m)."""
-        Gs = self.G + self.G.transpose(0, 2, 1)
-        fx = self.A + np.einsum("ijk,...k->...ij", Gs, x)
-        return fx, np.broadcast_to(self.B, (*x.shape[:-1], *self.B.shape))
+        xp = _namespace(x)
+        fx = self.A + self._contract(self.Gs2, x)
+        return fx, xp.broadcast_to(self.B, (*x.shape[:-1], *self.B.shape))
 
 
 @dataclass(frozen=True)
@@ -108,14 +140,21 @@ class Problem:
     def control_dim(self) -> int:
         return self.R.shape[0]
 
-    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Explicit Euler, x (..., n), u (..., m) -> (..., n)."""
+    def map_arrays(self, convert) -> Problem:
+        """This problem with its model's matrices converted (x0 and the cost stay NumPy)."""
+        return replace(self, model=self.model.map_arrays(convert))
+
+    def step(self, x, u):
+        """Explicit Euler, x (..., n), u (..., m) -> (..., n); NumPy or torch."""
         return x + self.dt * self.model.rhs(x, u)
 
-    def step_jacobians(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """dx⁺/dx = I + dt f_x (..., n, n), dx⁺/du = dt f_u (..., n, m)."""
+    def step_jacobians(self, x, u):
+        """dx⁺/dx = I + dt f_x (..., n, n), dx⁺/du = dt f_u (..., n, m); NumPy or torch."""
         fx, fu = self.model.jacobians(x, u)
-        return np.eye(self.state_dim) + self.dt * fx, self.dt * fu
+        Fx = self.dt * fx
+        i = list(range(self.state_dim))
+        Fx[..., i, i] += 1.0
+        return Fx, self.dt * fu
 
     def initial_states(self, batch: int) -> np.ndarray:
         """(batch, n): the nominal x0 for batch 1, else x0 + 0.01 N(0, I) with a fixed seed."""
