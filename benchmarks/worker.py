@@ -41,7 +41,8 @@ def _set_torch_threads(threads: int | None) -> None:
 
 
 def _profile(runner, top: int = 10) -> str:
-    """Top functions by self time (cProfile) of one more solve, plus torch ops if torch runs."""
+    """Top functions by self and cumulative time (cProfile) of one more solve, and the top torch
+    ops by self CPU time (torch.profiler) of another, when the runner uses torch."""
     import cProfile
     import io
     import pstats
@@ -50,16 +51,21 @@ def _profile(runner, top: int = 10) -> str:
     prof.enable()
     runner.solve()
     prof.disable()
-    buf = io.StringIO()
-    pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(top)
-    text = "cProfile, sorted by tottime:\n" + buf.getvalue().split("\n", 4)[-1].strip()
+    text = ""
+    for key, restrict, title in (("tottime", (), "cProfile, sorted by tottime"),
+                                 ("cumulative", ("torch_ilqr/",), "cProfile, torch_ilqr's "
+                                  "functions sorted by cumulative time (the solve's phases)")):
+        buf = io.StringIO()
+        pstats.Stats(prof, stream=buf).sort_stats(key).print_stats(*restrict, top)
+        body = buf.getvalue()
+        text += f"{title}:\n" + body[body.index("ncalls"):].strip() + "\n\n"
     if "torch" in sys.modules and getattr(runner, "torch", None) is not None:
         from torch.profiler import profile
 
         with profile() as tp:
             runner.solve()
         table = tp.key_averages().table(sort_by="self_cpu_time_total", row_limit=top)
-        text += "\n\ntorch.profiler, sorted by self CPU time:\n" + table
+        text += "torch.profiler, sorted by self CPU time:\n" + table
     return text
 
 
