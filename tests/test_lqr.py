@@ -5,7 +5,7 @@ import torch
 
 import torch_ilqr as ti
 from tests.conftest import random_controllable
-from torch_ilqr.lqr import augment, augmented_riccati_step, stage_cost_matrix
+from torch_ilqr.lqr import augment, augmented_riccati_step, stage_cost_matrix, stage_matrices
 
 
 def stacked_optimum(As, Bs, Q, R, Qf, x0):
@@ -96,9 +96,10 @@ def test_augmented_step_equals_the_thesis_form(with_mu):
     ref = ti.riccati_step(S, s, A, B, Q, R, qx, ru, mu)
     St = torch.zeros(Bn, n + 1, n + 1)
     St[:, 0, 1:], St[:, 1:, 0], St[:, 1:, 1:] = s, s, S
-    aug = augmented_riccati_step(
-        St, augment(A, B), stage_cost_matrix(Q, R),
-        torch.cat([qx, ru], -1), mu)
+    L = stage_matrices(stage_cost_matrix(Q, R), torch.cat([qx, ru], -1))
+    aug = augmented_riccati_step(St, augment(A, B), L, mu)
+    d1 = (aug.G[..., 0] * aug.Qu).sum(-1)
+    d2 = aug.S[:, 0, 0] - 2 * d1  # the constant term accumulates 2 kᵀQ_u + kᵀQ_uu k
     for got, want in ((aug.S[:, 1:, 1:], ref.S), (aug.S[:, 1:, 0], ref.s), (aug.G[..., 1:], ref.K),
-                      (aug.G[..., 0], ref.k), (aug.d1, ref.d1), (aug.d2, ref.d2)):
+                      (aug.G[..., 0], ref.k), (d1, ref.d1), (d2, ref.d2)):
         torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)

@@ -14,6 +14,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor, nn
 
+from torch_ilqr._linalg import matvec
 from torch_ilqr._validation import check_positive
 from torch_ilqr.jacobians import autograd_jacobians
 
@@ -188,17 +189,17 @@ class DiscretizedSystem(DiscreteDynamics):
 
         def residual(y: Tensor) -> tuple[Tensor, Tensor]:
             r = y - x - dt * f(y, u)
-            return r, r.abs().amax(-1)
+            return r, torch.linalg.vector_norm(r, float("inf"), dim=-1)
 
         y = x + dt * f(x, u) if guess is None else guess
         r, rmax = residual(y)
-        tol = self.newton_tol * (1.0 + x.abs().amax(-1))
+        tol = self.newton_tol * (1.0 + torch.linalg.vector_norm(x, float("inf"), dim=-1))
         # NaN compares false below: a non-finite member counts as done (it cannot recover)
         if nominal_A is not None:  # chord steps; any member whose residual grows ends them
             for _ in range(self.chord_steps):
                 if not bool((rmax > tol).any()):
                     return y
-                y_new = y - (nominal_A @ r.unsqueeze(-1)).squeeze(-1)
+                y_new = y - matvec(nominal_A, r)
                 r_new, rmax_new = residual(y_new)
                 if not bool((rmax_new <= rmax).all()):
                     keep = (rmax_new < rmax).unsqueeze(-1)

@@ -90,29 +90,35 @@ def stage_cost_matrix(Q: Tensor, R: Tensor) -> Tensor:
     return L
 
 
+def stage_matrices(L: Tensor, g: Tensor) -> Tensor:
+    """L (…, 1+n+m, 1+n+m) with the gradients g (…, n+m) in row and column 0: the stage
+    cost's quadratic model in homogeneous coordinates.  g may carry extra leading dims."""
+    out = L.expand(*g.shape[:-1], *L.shape[-2:]).clone()
+    out[..., 0, 1:] = g
+    out[..., 1:, 0] = g
+    return out
+
+
 @dataclass(frozen=True)
 class AugmentedStep:
     S: Tensor   # (..., 1+n, 1+n) [[c, sᵀ], [s, S]] at step k
     G: Tensor   # (..., m, 1+n)   [k | K]: u = ū + k + K (x − x̄)
-    d1: Tensor  # (...) kᵀ Q_u
-    d2: Tensor  # (...) kᵀ Q_uu k
+    Qu: Tensor  # (..., m)        Q_u, so that kᵀ Q_u is the first-order model decrease
     ok: Tensor  # (...) bool, Q_uu (+ shift) positive definite
 
 
-def augmented_riccati_step(
-    S: Tensor, F: Tensor, L: Tensor, g: Tensor, mu: Tensor | None = None
-) -> AugmentedStep:
+def augmented_riccati_step(S: Tensor, F: Tensor, L: Tensor, mu: Tensor | None = None
+                           ) -> AugmentedStep:
     """The step of ``riccati_step`` in homogeneous coordinates [1; δx; δu].
 
     S (..., 1+n, 1+n) the augmented value matrix at k+1, F = augment(A_k, B_k), L =
-    stage_cost_matrix(Q, R), g (..., n+m) = [Q (x_k − x*_r); R u_k].  Then
-    H = FᵀSF + L (+ g in row and column 0) holds Q_x, Q_u, Q_xx, Q_ux, Q_uu at once, the gains
-    are one solve, and S_k one product: S_k = H_x̃x̃ + H_ux̃ᵀ [k | K].
+    stage_matrices(stage_cost_matrix(Q, R), [Q (x_k − x*_r); R u_k]).  Then H = FᵀSF + L holds
+    Q_x, Q_u, Q_xx, Q_ux, Q_uu at once, the gains are one solve and S_k one product:
+    S_k = H_x̃x̃ + H_ux̃ᵀ [k | K].  The top-left entry c accumulates the model's predicted
+    change: c_k − c_{k+1} = 2 kᵀQ_u + kᵀQ_uu k (μ = 0: kᵀQ_u).
     """
     n1 = S.shape[-1]
     H = F.mT @ (S @ F) + L
-    H[..., 0, 1:] += g
-    H[..., 1:, 0] += g
     Quu = H[..., n1:, n1:]
     rhs = H[..., n1:, :n1]  # [Q_u | Q_ux]
     Quu_reg = Quu
@@ -122,15 +128,11 @@ def augmented_riccati_step(
         Quu_reg = Quu + shift[..., None, None] * torch.eye(m, dtype=Quu.dtype, device=Quu.device)
     chol, info = torch.linalg.cholesky_ex(Quu_reg)
     G = -torch.cholesky_solve(rhs, chol)
-    d1 = (G[..., 0] * rhs[..., 0]).sum(-1)
     if mu is None:  # exact minimizer: K̃ᵀ Q_uu K̃ = −K̃ᵀ H_ux̃
         S_new = H[..., :n1, :n1] + rhs.mT @ G
-        d2 = -d1
     else:  # consistent with the shifted gains (Tassa, Erez & Todorov 2012, eq. 11)
-        QG = Quu @ G
-        S_new = H[..., :n1, :n1] + G.mT @ (QG + rhs) + rhs.mT @ G
-        d2 = (G[..., 0] * QG[..., 0]).sum(-1)
-    return AugmentedStep(0.5 * (S_new + S_new.mT), G, d1, d2, info == 0)
+        S_new = H[..., :n1, :n1] + G.mT @ (Quu @ G + rhs) + rhs.mT @ G
+    return AugmentedStep(0.5 * (S_new + S_new.mT), G, rhs[..., 0], info == 0)
 
 
 @dataclass(frozen=True)
@@ -197,10 +199,9 @@ def lqr(A, B, Q, R, Qf, N: int) -> LQRSolution:
     S = Q.new_zeros(*lead, 1 + n, 1 + n)
     S[..., 1:, 1:] = Qf
     L = stage_cost_matrix(Q, R)
-    g = Q.new_zeros(*lead, n + m)
     Ks, Ps = [], [S[..., 1:, 1:]]
     for k in reversed(range(N)):
-        step = augmented_riccati_step(S, augment(_at(A, k), _at(B, k)), L, g)
+        step = augmented_riccati_step(S, augment(_at(A, k), _at(B, k)), L)
         S = step.S
         Ks.append(-step.G[..., 1:])
         Ps.append(S[..., 1:, 1:])

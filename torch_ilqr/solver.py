@@ -16,10 +16,11 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from torch_ilqr._linalg import matvec
 from torch_ilqr._validation import as_tensor, check_finite
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
-from torch_ilqr.lqr import augment, augmented_riccati_step, stage_cost_matrix
+from torch_ilqr.lqr import augment, augmented_riccati_step, stage_cost_matrix, stage_matrices
 from torch_ilqr.result import ILQRResult, Status
 
 DEFAULT_ALPHAS = tuple(0.5**i for i in range(10))
@@ -58,13 +59,23 @@ class _Jacobians:
 
     def __init__(self, A: Tensor, Bu: Tensor):
         self.A, self.Bu = A, Bu
-        entries = A.shape[0] * A.shape[1] * (A.shape[-1] + 1) * (A.shape[-1] + Bu.shape[-1] + 1)
-        self._steps = augment(A, Bu).unbind(1) if entries <= AUGMENT_ALL_MAX_ENTRIES else None
+        n, m = A.shape[-1], Bu.shape[-1]
+        self.small = A.shape[0] * A.shape[1] * (n + 1) * (n + m + 1) <= AUGMENT_ALL_MAX_ENTRIES
+        self._steps = augment(A, Bu).unbind(1) if self.small else None
 
     def __getitem__(self, t: int) -> Tensor:
         if self._steps is not None:
             return self._steps[t]
         return augment(self.A[:, t], self.Bu[:, t])
+
+    def prediction(self, G: Tensor) -> list[Tensor] | None:
+        """P_t = [B_t k_t | A_t + B_t K_t] (B, n, 1+n) for all t, so that the linear prediction
+        of x_{t+1} under u = U + G [α; δx] is X_{t+1} + P_t [α; δx]; None for large n."""
+        if not self.small:
+            return None
+        P = self.Bu @ G
+        P[..., 1:] += self.A
+        return list(P.unbind(1))
 
 
 def backward_pass(
@@ -78,20 +89,27 @@ def _backward(F: _Jacobians, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tens
     Bn, N, m = U.shape
     n = X.shape[-1]
     qx, ru, sN = cost.gradients(X, U)
-    g = torch.cat([qx, ru], dim=-1).unbind(1)
+    g = torch.cat([qx, ru], dim=-1)
     L = stage_cost_matrix(cost.Q, cost.R)
+    if L.ndim == 3:
+        L = L.unsqueeze(1)  # per-member (B, 1, ·, ·) against the steps
+    if F.small:
+        Ls = stage_matrices(L, g).unbind(1)
+    else:
+        Ls = [stage_matrices(L[:, 0] if L.ndim == 4 else L, g[:, t]) for t in range(N)]
     S = X.new_zeros(Bn, 1 + n, 1 + n)
     S[:, 0, 1:] = sN
     S[:, 1:, 0] = sN
     S[:, 1:, 1:] = cost.Qf
     steps = [None] * N
     for t in reversed(range(N)):
-        steps[t] = augmented_riccati_step(S, F[t], L, g[t], mu)
+        steps[t] = augmented_riccati_step(S, F[t], Ls[t], mu)
         S = steps[t].S
     G = torch.stack([st.G for st in steps], dim=1)
-    d1 = torch.stack([st.d1 for st in steps], dim=-1).sum(-1)
-    d2 = torch.stack([st.d2 for st in steps], dim=-1).sum(-1)
+    Qu = torch.stack([st.Qu for st in steps], dim=1)
     ok = torch.stack([st.ok for st in steps], dim=-1).all(-1)
+    d1 = (G[..., 0] * Qu).sum((-1, -2))
+    d2 = S[:, 0, 0] - 2.0 * d1  # c_0 = Σ (2 kᵀQ_u + kᵀQ_uu k)
     finite = _finite_rows(G) & torch.isfinite(d1 + d2)
     return BackwardPass(G, d1, d2, ok & finite, finite)
 
@@ -112,20 +130,20 @@ def forward_pass(
 def _forward(dynamics, X: Tensor, U: Tensor, G: Tensor, alpha, F: _Jacobians | None):
     """u_t = U_t + G_t [α; x_t − X_t], G = [k | K] (B, N, m, 1+n)."""
     Bn, N = U.shape[:2]
-    n = X.shape[-1]
     a = alpha[:, None] if isinstance(alpha, Tensor) else X.new_full((Bn, 1), float(alpha))
     predict = F is not None and dynamics.accepts_guess
     Xs, Us, Gs = X.unbind(1), U.unbind(1), G.unbind(1)
+    P = F.prediction(G) if predict else None
+    As = F.A.unbind(1) if predict else None
     x = Xs[0]
     xs, us = [x], []
     for t in range(N):
-        z = torch.cat([a, x - Xs[t]], dim=-1).unsqueeze(-1)  # [α; δx]
-        du = (Gs[t] @ z).squeeze(-1)
-        u = Us[t] + du
+        z = torch.cat([a, x - Xs[t]], dim=-1)  # [α; δx]
+        u = Us[t] + matvec(Gs[t], z)
         if predict:  # x_{t+1} ≈ X_{t+1} + [A_t B_t] [δx; δu]
-            Ft = F[t][:, 1:, 1:]
-            dxu = torch.cat([z[:, 1:], du.unsqueeze(-1)], dim=1)
-            x = dynamics.step(x, u, Xs[t + 1] + (Ft @ dxu).squeeze(-1), Ft[..., :n])
+            Pt = P[t] if P is not None else F.Bu[:, t] @ Gs[t] + torch.cat(
+                [torch.zeros_like(Xs[t]).unsqueeze(-1), As[t]], dim=-1)
+            x = dynamics.step(x, u, Xs[t + 1] + matvec(Pt, z), As[t])
         else:
             x = dynamics.step(x, u)
         xs.append(x)
