@@ -13,6 +13,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
+from torch_ilqr._linalg import matvec
 from torch_ilqr.systems.base import ControlSystem
 from torch_ilqr.systems.quadratic import QuadraticSystem
 
@@ -93,8 +94,10 @@ class StackedQuadraticSystem(ControlSystem):
     def forward(self, x: Tensor, u: Tensor) -> Tensor:
         """x (K, ..., r), u (K, ..., m) -> (K, ..., r), as one product F [x; x ⊗ x; u]."""
         xx = (x.unsqueeze(-1) * x.unsqueeze(-2)).flatten(-2)
-        z = torch.cat([x, xx, u.expand(*x.shape[:-1], u.shape[-1])], dim=-1)
-        return (self._members(z, self.F) @ z.unsqueeze(-1)).squeeze(-1)
+        if u.shape[:-1] != x.shape[:-1]:
+            u = u.expand(*x.shape[:-1], u.shape[-1])
+        z = torch.cat([x, xx, u], dim=-1)
+        return matvec(self.F if x.ndim == 2 else self._members(z, self.F), z)
 
     def jacobians(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         """f_x = A_k + G_k (x ⊗ I + I ⊗ x) (K, ..., r, r), f_u = B_k (K, ..., r, m)."""
