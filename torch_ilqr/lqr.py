@@ -26,6 +26,13 @@ class RiccatiStep:
     ok: Tensor  # (...) bool  Q_uu (+ shift) was positive definite
 
 
+def levenberg_marquardt_shift(Quu: Tensor, mu: Tensor) -> Tensor:
+    """Q_uu + mu · (tr Q_uu / m) · I: a shift relative to Q_uu's own scale.  mu (...,)."""
+    m = Quu.shape[-1]
+    shift = mu * Quu.diagonal(dim1=-2, dim2=-1).sum(-1) / m
+    return Quu + shift[..., None, None] * torch.eye(m, dtype=Quu.dtype, device=Quu.device)
+
+
 def riccati_step(
     S: Tensor,
     s: Tensor,
@@ -51,11 +58,7 @@ def riccati_step(
     Qu = ru + (B.mT @ s.unsqueeze(-1)).squeeze(-1)
     Qx = qx + (A.mT @ s.unsqueeze(-1)).squeeze(-1)
     Qxx = Q + A.mT @ S @ A
-    Quu_reg = Quu
-    if mu is not None:
-        m = Quu.shape[-1]
-        shift = mu * Quu.diagonal(dim1=-2, dim2=-1).sum(-1) / m
-        Quu_reg = Quu + shift[..., None, None] * torch.eye(m, dtype=Quu.dtype, device=Quu.device)
+    Quu_reg = Quu if mu is None else levenberg_marquardt_shift(Quu, mu)
     L, info = torch.linalg.cholesky_ex(Quu_reg)
     sol = -torch.cholesky_solve(torch.cat([Qu.unsqueeze(-1), Qux], dim=-1), L)
     k, K = sol[..., 0], sol[..., 1:]
@@ -121,11 +124,7 @@ def augmented_riccati_step(S: Tensor, F: Tensor, L: Tensor, mu: Tensor | None = 
     H = F.mT @ (S @ F) + L
     Quu = H[..., n1:, n1:]
     rhs = H[..., n1:, :n1]  # [Q_u | Q_ux]
-    Quu_reg = Quu
-    if mu is not None:
-        m = Quu.shape[-1]
-        shift = mu * Quu.diagonal(dim1=-2, dim2=-1).sum(-1) / m
-        Quu_reg = Quu + shift[..., None, None] * torch.eye(m, dtype=Quu.dtype, device=Quu.device)
+    Quu_reg = Quu if mu is None else levenberg_marquardt_shift(Quu, mu)
     chol, info = torch.linalg.cholesky_ex(Quu_reg)
     G = -torch.cholesky_solve(rhs, chol)
     if mu is None:  # exact minimizer: K̃ᵀ Q_uu K̃ = −K̃ᵀ H_ux̃
