@@ -5,10 +5,21 @@ from __future__ import annotations
 import functools
 import math
 
+import pytest
 import torch
 
 import torch_ilqr as ti
 from tests.conftest import linear_dynamics, random_controllable
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """These problems are tiny: one intra-op thread is faster, and on a busy machine far faster.
+    Imported into a test module, it applies to each of its tests."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 def lq_problem(n: int = 3, m: int = 2, seed: int = 0):

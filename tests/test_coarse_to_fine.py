@@ -4,6 +4,7 @@ import pytest
 import torch
 
 import torch_ilqr as ti
+from tests.beyond_helpers import one_thread  # noqa: F401 (autouse)
 from torch_ilqr.coarse_to_fine import coarse_to_fine, interpolate_controls
 
 

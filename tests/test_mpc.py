@@ -4,7 +4,7 @@ import pytest
 import torch
 
 import torch_ilqr as ti
-from tests.beyond_helpers import lq_problem, tiny_burgers_solution
+from tests.beyond_helpers import lq_problem, one_thread, tiny_burgers_solution  # noqa: F401 (autouse)
 from torch_ilqr.mpc import MPC
 from torch_ilqr.rollout import AffinePolicy, simulate
 

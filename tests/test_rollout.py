@@ -4,7 +4,7 @@ import pytest
 import torch
 
 import torch_ilqr as ti
-from tests.beyond_helpers import lq_problem, smooth_perturbations, tiny_burgers_solution
+from tests.beyond_helpers import lq_problem, one_thread, smooth_perturbations, tiny_burgers_solution  # noqa: F401 (autouse)
 from torch_ilqr.rollout import AffinePolicy, simulate
 
 

@@ -13,6 +13,13 @@ from typing import Any
 
 from omegaconf import MISSING
 
+from torch_ilqr.config_beyond import (
+    CoarseToFineConfig,
+    FeedbackConfig,
+    MPCConfig,
+    RobustnessConfig,
+)
+
 
 @dataclass
 class PendulumConfig:
@@ -102,6 +109,10 @@ class ExperimentConfig:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     open_loop: OpenLoopConfig = field(default_factory=OpenLoopConfig)
     closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
+    feedback: FeedbackConfig = field(default_factory=FeedbackConfig)
+    mpc: MPCConfig = field(default_factory=MPCConfig)
+    robustness: RobustnessConfig = field(default_factory=RobustnessConfig)
+    coarse_to_fine: CoarseToFineConfig = field(default_factory=CoarseToFineConfig)
     seed: int = 0
     dtype: str = "float64"
     device: str = "cpu"
