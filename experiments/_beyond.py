@@ -12,8 +12,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
-from _burgers import projection
-from _common import log, make_solver, solve, timed
+from _burgers import methods_of, projection
+from _common import Outputs, build_problem, log, make_solver, setup, solve, timed
 from omegaconf import DictConfig
 from torch import Tensor
 
@@ -25,6 +25,13 @@ from torch_ilqr.systems import ControlSystem
 
 CONTROLLERS = ("open_loop", "feedback", "mpc")
 LABELS = {"open_loop": "open loop (thesis)", "feedback": "ROM-gain feedback", "mpc": "MPC"}
+NAMES = {"bt": "BT", "lqgbt": "LQG-BT"}
+
+
+def start(cfg: DictConfig, out_dir) -> tuple[Outputs, ti.problems.Problem, list[str]]:
+    """A Burgers app's prologue: seeded setup, its outputs, the FOM problem, the ROM methods."""
+    dtype = setup(cfg)
+    return Outputs(cfg, out_dir), build_problem(cfg.system, dtype), methods_of(cfg)
 
 
 def finite_or_inf(values: Tensor) -> list[float]:

@@ -18,6 +18,7 @@ import math
 
 from _beyond import (
     LABELS,
+    NAMES,
     deploy,
     finite_or_inf,
     fmt,
@@ -27,14 +28,12 @@ from _beyond import (
     plot_series,
     rom_controller,
     run_mpc,
+    start,
 )
-from _burgers import methods_of
-from _common import Outputs, build_problem, log, main, setup
+from _common import Outputs, log, main
 from omegaconf import DictConfig, OmegaConf
 
 from torch_ilqr import plotting
-
-NAMES = {"bt": "BT", "lqgbt": "LQG-BT"}
 
 
 def main_order(cfg: DictConfig, out: Outputs, problem, method: str, best, norms: dict) -> dict:
@@ -134,10 +133,7 @@ def tables(results: dict, methods: list[str]) -> str:
 
 
 def run(cfg, out_dir):
-    dtype = setup(cfg)
-    out = Outputs(cfg, out_dir)
-    problem = build_problem(cfg.system, dtype)
-    methods = methods_of(cfg)
+    out, problem, methods = start(cfg, out_dir)
     orders = sorted(int(r) for r in cfg.rom.orders)
     results: dict = {"order": int(cfg.rom.order), "orders": orders,
                      "mpc_settings": OmegaConf.to_container(cfg.mpc, resolve=True)}

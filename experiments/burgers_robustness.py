@@ -20,6 +20,7 @@ import torch
 from _beyond import (
     CONTROLLERS,
     LABELS,
+    NAMES,
     ViscosityBatch,
     deploy,
     finite_or_inf,
@@ -28,14 +29,13 @@ from _beyond import (
     rom_controller,
     run_mpc,
     smooth_fields,
+    start,
 )
-from _burgers import methods_of
-from _common import Outputs, build_problem, log, main, setup
+from _common import log, main
 from omegaconf import DictConfig
 
 import torch_ilqr as ti
 
-NAMES = {"bt": "BT", "lqgbt": "LQG-BT"}
 SCENARIOS = ("initial", "noise", "mismatch")
 
 
@@ -113,10 +113,7 @@ def table(results: dict, methods: list[str], scenarios: list[str]) -> str:
 
 
 def run(cfg, out_dir):
-    dtype = setup(cfg)
-    out = Outputs(cfg, out_dir)
-    problem = build_problem(cfg.system, dtype)
-    methods = methods_of(cfg)
+    out, problem, methods = start(cfg, out_dir)
     draws = disturbances(cfg, problem)
     results: dict = {"order": int(cfg.rom.order), "seeds": int(cfg.robustness.seeds)}
     if "mismatch" in draws:

@@ -14,7 +14,16 @@ python experiments/coarse_to_fine.py      # results.json: toy, pendulum, burgers
 from __future__ import annotations
 
 import torch
-from _beyond import controller_from, deploy, finite_or_inf, fmt, plot_series, regrid, rom_problem
+from _beyond import (
+    NAMES,
+    controller_from,
+    deploy,
+    finite_or_inf,
+    fmt,
+    plot_series,
+    regrid,
+    rom_problem,
+)
 from _burgers import methods_of
 from _common import Outputs, build_problem, log, main, make_solver, setup, solve
 from omegaconf import DictConfig
@@ -22,8 +31,6 @@ from omegaconf import DictConfig
 import torch_ilqr as ti
 from torch_ilqr import plotting
 from torch_ilqr.coarse_to_fine import coarse_to_fine
-
-NAMES = {"bt": "BT", "lqgbt": "LQG-BT"}
 
 
 def toy_solver(cfg: DictConfig):
