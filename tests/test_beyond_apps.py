@@ -55,17 +55,59 @@ def test_burgers_feedback_tiny(tmp_path):
     assert len(read_scalars(tmp_path / "tb", "mpc/bt/resolve_s")) == 2
 
 
-def run_in_process(app: str, tmp_path, *overrides) -> dict:
-    """compose + the app's run(cfg, out_dir), without Hydra's job machinery or a new Python."""
+def experiments_module(name: str):
+    """experiments/<name>.py (the apps import their siblings by bare name)."""
     sys.path.insert(0, str(REPO / "experiments"))
-    threads = torch.get_num_threads()
     try:
-        module = importlib.import_module(app)
-        module.run(compose_app(app, list(overrides)), tmp_path)
+        return importlib.import_module(name)
     finally:
         sys.path.remove(str(REPO / "experiments"))
+
+
+def run_in_process(app: str, tmp_path, *overrides) -> dict:
+    """compose + the app's run(cfg, out_dir), without Hydra's job machinery or a new Python."""
+    threads = torch.get_num_threads()
+    try:
+        experiments_module(app).run(compose_app(app, list(overrides)), tmp_path)
+    finally:
         torch.set_num_threads(threads)  # the app's setup() set its own
     return json.loads((tmp_path / "results.json").read_text())
+
+
+def test_viscosity_batch_is_the_fom_at_each_members_viscosity():
+    import torch_ilqr as ti
+
+    beyond = experiments_module("_beyond")
+    fom = ti.systems.Burgers(n=12, m=3, viscosity=5e-4)
+    plant = beyond.ViscosityBatch(fom, torch.tensor([1.0, 4.0]))
+    g = torch.Generator().manual_seed(0)
+    x, u = torch.randn(2, 12, generator=g), torch.randn(2, 3, generator=g)
+    for b, eps in enumerate((5e-4, 2e-3)):
+        ref = ti.systems.Burgers(n=12, m=3, viscosity=eps)
+        torch.testing.assert_close(plant(x, u)[b], ref(x[b], u[b]), rtol=1e-13, atol=1e-15)
+        fx, fu = plant.jacobians(x, u)
+        rx, ru = ref.jacobians(x[b], u[b])
+        torch.testing.assert_close(fx[b], rx, rtol=1e-13, atol=1e-15)
+        torch.testing.assert_close(fu[b], ru, rtol=0, atol=0)
+    assert plant.select(torch.tensor([1])).factors.tolist() == [4.0]
+    with pytest.raises(ValueError, match="factors must be"):
+        beyond.ViscosityBatch(fom, torch.tensor([1.0, -1.0]))
+
+
+def test_regrid_keeps_the_riemann_sum_cost_comparable():
+    import torch_ilqr as ti
+
+    beyond = experiments_module("_beyond")
+    fine = ti.problems.burgers(n=12, m=3, horizon=40, dt=0.05)
+    coarse = beyond.regrid(fine, 10)
+    assert (coarse.horizon, coarse.dt) == (10, 0.2) and coarse.dynamics.dt == 0.2
+    torch.testing.assert_close(coarse.cost.Q, 4.0 * fine.cost.Q, rtol=0, atol=0)
+    torch.testing.assert_close(coarse.cost.R, 4.0 * fine.cost.R, rtol=0, atol=0)
+    torch.testing.assert_close(coarse.cost.Qf, fine.cost.Qf, rtol=0, atol=0)
+    U = 0.01 * torch.ones(1, 40, 3)  # constant controls: the two sums of u'Ru agree exactly
+    torch.testing.assert_close(coarse.cost.running(torch.zeros(1, 10, 12), U[:, :10]).sum(),
+                               fine.cost.running(torch.zeros(1, 40, 12), U).sum(),
+                               rtol=1e-14, atol=0)
 
 
 def test_burgers_robustness_tiny(tmp_path):

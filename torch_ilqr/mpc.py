@@ -20,7 +20,7 @@ from torch import Tensor
 from torch_ilqr._validation import as_tensor
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
-from torch_ilqr.rollout import AffinePolicy, Observe, Rollout, evaluate, simulate
+from torch_ilqr.rollout import AffinePolicy, Observe, Rollout, simulate
 from torch_ilqr.solver import ILQR
 
 PADS = ("hold", "zero")
@@ -156,8 +156,7 @@ class MPC:
             x = seg.X[:, -1]
             if j + M < N:
                 plan = self._extend(res.U[:, M:], self._window(j + M, N))
-        X, U = torch.cat(Xs, dim=1), torch.cat(Us, dim=1)
-        J, finite, first = evaluate(X, U, cost)
-        return MPCResult(Rollout(X, U, J, finite, first), torch.tensor(steps),
+        rollout = Rollout.of(torch.cat(Xs, dim=1), torch.cat(Us, dim=1), cost)
+        return MPCResult(rollout, torch.tensor(steps),
                          torch.tensor(times, dtype=torch.float64), torch.stack(iters),
                          torch.stack(status), torch.stack(predicted))

@@ -119,29 +119,25 @@ class Rollout:
     finite: Tensor
     blowup_step: Tensor
 
+    @classmethod
+    def of(cls, X: Tensor, U: Tensor, cost: QuadraticCost | None = None) -> Rollout:
+        """The Rollout of a trajectory X (B, N+1, n), U (B, N, m), with ``cost`` evaluated."""
+        bad = ~torch.isfinite(X).all(-1)  # (B, N+1)
+        finite = ~bad.any(-1)
+        first = torch.where(finite, torch.full_like(finite, -1, dtype=torch.long),
+                            bad.to(torch.int8).argmax(-1))
+        J = None
+        if cost is not None:
+            J = cost.like(X).evaluate(X, U)
+            J = torch.where(finite & torch.isfinite(J), J, torch.full_like(J, float("inf")))
+        return cls(X, U, J, finite, first)
+
 
 def _batch_size(*tensors: Tensor) -> int:
     sizes = {t.shape[0] for t in tensors if t is not None} - {1}
     if len(sizes) > 1:
         raise ValueError(f"x0, policy and noise have different batch sizes {sorted(sizes)}")
     return sizes.pop() if sizes else 1
-
-
-def evaluate(X: Tensor, U: Tensor, cost: QuadraticCost | None) -> tuple[Tensor | None, Tensor,
-                                                                       Tensor]:
-    """(cost (B,) with inf where the trajectory is not finite, finite (B,), blowup_step (B,)).
-
-    X (B, N+1, n), U (B, N, m).
-    """
-    bad = ~torch.isfinite(X).all(-1)  # (B, N+1)
-    finite = ~bad.any(-1)
-    first = torch.where(finite, torch.full_like(finite, -1, dtype=torch.long),
-                        bad.to(torch.int8).argmax(-1))
-    if cost is None:
-        return None, finite, first
-    J = cost.like(X).evaluate(X, U)
-    J = torch.where(finite & torch.isfinite(J), J, torch.full_like(J, float("inf")))
-    return J, finite, first
 
 
 def simulate(dynamics: DiscreteDynamics, x0, policy: AffinePolicy, *,
@@ -181,5 +177,4 @@ def simulate(dynamics: DiscreteDynamics, x0, policy: AffinePolicy, *,
         x = dynamics.step(x, u)
         U[:, k] = u
         X[:, k + 1] = x
-    J, finite, first = evaluate(X, U, cost)
-    return Rollout(X, U, J, finite, first)
+    return Rollout.of(X, U, cost)
