@@ -23,5 +23,5 @@ robustness:
   scenarios: [initial, noise, mismatch]
   initial_scale: 0.05        # RMS of the perturbation of z0 (z0 peaks at 0.5)
   initial_modes: 3
-  noise_scale: 0.01          # actuator noise std
+  noise_scale: 0.002         # actuator noise std (the nominal r = 5 control has RMS 0.0021)
   viscosity_range: [0.5, 2.0]

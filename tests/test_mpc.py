@@ -85,6 +85,22 @@ def test_fixed_window_is_shifted_and_padded():
         assert float(second[-1]) == float(expected_tail)
 
 
+def test_window_equal_to_interval_holds_the_last_control():
+    """M = H: the shifted plan is empty, so the next window starts from the held last control."""
+    dyn, cost, x0 = lq_problem(n=2, m=1, seed=9)
+    seen = []
+
+    class Recording(ti.ILQR):
+        def solve(self, x0, U0, **kw):
+            seen.append(U0.clone())
+            return super().solve(x0, U0, **kw)
+
+    out = MPC(Recording(dyn, cost, tol=1e-12), 3, horizon=3).run(dyn, x0, torch.ones(7, 1))
+    assert [u.shape[1] for u in seen] == [3, 3, 1]
+    assert all(bool((u == u[:, :1]).all()) for u in seen[1:])  # one held value per window
+    assert out.rollout.X.shape == (1, 8, 2) and out.solve_steps.tolist() == [0, 3, 6]
+
+
 @pytest.mark.parametrize("kwargs,match", [
     ({"interval": 0}, "interval"), ({"interval": 5, "horizon": 3}, "horizon"),
     ({"interval": 2, "pad": "repeat"}, "pad"), ({"interval": 2, "resolve_max_iter": 0},

@@ -35,7 +35,7 @@ class RobustnessConfig:
     scenarios: list[str] = field(default_factory=lambda: ["initial", "noise", "mismatch"])
     initial_scale: float = 0.05  # smooth perturbation of z0: Σ_k≤modes a_k sin + b_k cos
     initial_modes: int = 3
-    noise_scale: float = 0.01    # std of i.i.d. actuator noise per step and input
+    noise_scale: float = 0.002   # std of i.i.d. actuator noise per step and input
     viscosity_range: list[float] = field(default_factory=lambda: [0.5, 2.0])  # FOM ε / ε,
     # log-uniform
 

@@ -93,12 +93,14 @@ class MPC:
     def _window(self, j: int, N: int) -> int:
         return N - j if self.horizon is None else min(self.horizon, N - j)
 
-    def _extend(self, U: Tensor, h: int) -> Tensor:
-        """U (B, h', m) to length h: cut, or extended by holding or zeros."""
-        if U.shape[1] >= h:
-            return U[:, :h]
+    def _shift(self, U: Tensor, M: int, h: int) -> Tensor:
+        """The plan U (B, h', m) without its first M steps, cut or extended to length h by
+        holding U's last control or by zeros (the shifted plan may be empty when M = h')."""
+        shifted = U[:, M: M + h]
+        if shifted.shape[1] == h:
+            return shifted
         tail = U[:, -1:] if self.pad == "hold" else torch.zeros_like(U[:, -1:])
-        return torch.cat([U, tail.expand(-1, h - U.shape[1], -1)], dim=1)
+        return torch.cat([shifted, tail.expand(-1, h - shifted.shape[1], -1)], dim=1)
 
     def run(self, plant: DiscreteDynamics, x0, U0, *, noise=None,
             cost: QuadraticCost | None = None) -> MPCResult:
@@ -155,7 +157,7 @@ class MPC:
             Us.append(seg.U)
             x = seg.X[:, -1]
             if j + M < N:
-                plan = self._extend(res.U[:, M:], self._window(j + M, N))
+                plan = self._shift(res.U, M, self._window(j + M, N))
         rollout = Rollout.of(torch.cat(Xs, dim=1), torch.cat(Us, dim=1), cost)
         return MPCResult(rollout, torch.tensor(steps),
                          torch.tensor(times, dtype=torch.float64), torch.stack(iters),
