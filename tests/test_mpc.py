@@ -64,15 +64,21 @@ def test_mpc_beats_open_loop_on_the_fom_under_actuator_noise():
     assert float(mpc.cost.mean()) < 0.85 * float(opened.cost.mean())
 
 
-def test_fixed_window_is_shifted_and_padded():
-    dyn, cost, x0 = lq_problem(n=2, m=1, seed=6)
-    seen = []
+def recording_solver(seen: list):
+    """An ILQR class that appends every initial guess it is given to ``seen``."""
 
     class Recording(ti.ILQR):
         def solve(self, x0, U0, **kw):
             seen.append(U0.clone())
             return super().solve(x0, U0, **kw)
 
+    return Recording
+
+
+def test_fixed_window_is_shifted_and_padded():
+    dyn, cost, x0 = lq_problem(n=2, m=1, seed=6)
+    seen = []
+    Recording = recording_solver(seen)
     N, H, M = 9, 4, 3
     for pad, tail in (("hold", None), ("zero", 0.0)):
         seen.clear()
@@ -89,12 +95,7 @@ def test_window_equal_to_interval_holds_the_last_control():
     """M = H: the shifted plan is empty, so the next window starts from the held last control."""
     dyn, cost, x0 = lq_problem(n=2, m=1, seed=9)
     seen = []
-
-    class Recording(ti.ILQR):
-        def solve(self, x0, U0, **kw):
-            seen.append(U0.clone())
-            return super().solve(x0, U0, **kw)
-
+    Recording = recording_solver(seen)
     out = MPC(Recording(dyn, cost, tol=1e-12), 3, horizon=3).run(dyn, x0, torch.ones(7, 1))
     assert [u.shape[1] for u in seen] == [3, 3, 1]
     assert all(bool((u == u[:, :1]).all()) for u in seen[1:])  # one held value per window
