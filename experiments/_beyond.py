@@ -203,10 +203,13 @@ def regrid(problem, N: int):
 
 # -- figures and tables -----------------------------------------------------------------------
 def plot_series(series: dict[str, dict[int, float]], references: dict[str, float] | None = None,
-                *, xlabel: str, ylabel: str, title: str):
-    """Log-scale lines against an integer x (an x on the top edge: inf), dashed references."""
+                *, xlabel: str, ylabel: str, title: str, infinite: str = "ROM blew up"):
+    """Log-scale lines against an integer x (an x on the top edge: inf, legend ``infinite``),
+    dashed references."""
     fig = plotting.plot_errors_by_order(series, title=title)
     ax = fig.axes[0]
+    for line in ax.lines:
+        line.set_label(line.get_label().replace(": ROM blew up", f": {infinite}"))
     for i, (name, value) in enumerate((references or {}).items()):
         ax.axhline(value, color=f"C{len(series) + i}", ls="--", lw=1, label=name)
     ax.set_xlabel(xlabel)

@@ -198,7 +198,8 @@ def run(cfg, out_dir):
             int(N): (r[key]["total_iterations"] if r[key]["levels"][-1]["status"] == "converged"
                      else float("inf")) for N, r in toy_rows.items() if key in r}
     out.figure(plot_series(series, xlabel="horizon N", ylabel="iLQR iterations",
-                           title="Eq. (2.26) with x D u: iterations (x: blew up)"),
+                           title="Eq. (2.26) with x D u: iterations to converge",
+                           infinite="interpolated start overflows"),
                "fig_c2f_toy_iterations")
     pend = results["pendulum"]
     out.figure(plot_series({"zero start": {int(N): r["zero_start"]["iterations"]
