@@ -22,6 +22,6 @@ mpc:
   interval: 25               # re-solve every 0.25 s of the 5 s task
   horizon: 50                # 0.5 s prediction window (null: to the end of the task)
   feedback: false
-  resolve_max_iter: 1        # one Gauss-Newton step per re-solve, warm-started by shifting
+  resolve_max_iter: 1        # one Gauss-Newton step per solve (the first from the offline plan)
   pad: hold
   sweep: false

@@ -115,12 +115,13 @@ def deploy(problem, ctrl: RomController, *, plant=None, x0=None, noise=None
 
 def run_mpc(cfg: DictConfig, problem, ctrl: RomController, *, plant=None, x0=None,
             noise=None) -> MPCResult:
-    """Receding-horizon iLQR on the ROM from Wᵀx every cfg.mpc.interval steps, its first plan
-    warm-started from the ROM solution (the plan made before the task starts)."""
-    solver = make_solver(ctrl.rom, cfg.solver, progress=False)
+    """Receding-horizon iLQR on the ROM from restrict(x) every cfg.mpc.interval steps, warm-
+    started from the ROM solution (the plan made before the task starts); every solve, the
+    first included, does at most cfg.mpc.resolve_max_iter iterations (None: cfg.solver's)."""
+    cap = cfg.mpc.resolve_max_iter or cfg.solver.max_iter
+    solver = make_solver(ctrl.rom, cfg.solver, progress=False, max_iter=cap)
     mpc = MPC(solver, cfg.mpc.interval, horizon=cfg.mpc.horizon, observe=ctrl.restrict,
-              feedback=cfg.mpc.feedback, pad=cfg.mpc.pad,
-              resolve_max_iter=cfg.mpc.resolve_max_iter)
+              feedback=cfg.mpc.feedback, pad=cfg.mpc.pad)
     return mpc.run(problem.dynamics if plant is None else plant,
                    problem.x0 if x0 is None else x0, ctrl.result.U, noise=noise,
                    cost=problem.cost)

@@ -24,7 +24,8 @@ class MPCConfig:
     interval: int = 25           # M: plant steps between re-solves
     horizon: int | None = 50     # window length; None: to the end of the task
     feedback: bool = False       # apply the plan's LQR gains between re-solves
-    resolve_max_iter: int | None = 1  # per re-solve after the first; 1 = one GN step
+    resolve_max_iter: int | None = 1  # per MPC solve, the first (from the offline plan)
+    # included; 1 = one Gauss-Newton step per solve; None: solver.max_iter
     pad: str = "hold"            # how a fixed window's shifted warm start is extended
     sweep: bool = False          # also run MPC for every order of rom.orders (one batch)
 
