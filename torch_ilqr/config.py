@@ -13,6 +13,8 @@ from typing import Any
 
 from omegaconf import MISSING
 
+from torch_ilqr.config_scaling import ScalingConfig
+
 
 @dataclass
 class PendulumConfig:
@@ -106,6 +108,7 @@ class ExperimentConfig:
     dtype: str = "float64"
     device: str = "cpu"
     threads: int = 0             # torch.set_num_threads when > 0
+    scaling: ScalingConfig | None = None  # only the scaling app's (torch_ilqr.config_scaling)
 
 
 # the system group's options differ in type, so each carries its own schema
