@@ -22,6 +22,7 @@ scaling:
   batch_spread: 0.2
   fom_max_iter: 500
   time_limit_s: 600.0
+  memory_limit_gb: 0.0    # 0: MemAvailable at the path's start - 1 GB
   repeats: 3
   fom_eval_members: 16
   profile: false

@@ -71,11 +71,12 @@ class Snapshot:
 class IterationClock:
     """Solver logger: the wall time of the initial guess (it = 0) and of every iteration.
 
-    ``arm()`` right before ``solve``.  ``intervals[0]`` is the time from ``arm`` to the
+    ``arm()`` right before ``solve``.  ``intervals[0]`` is the wall time from ``arm`` to the
     solver's first logger call (input handling + initial rollout), ``intervals[i]`` the time
-    between calls i-1 and i.  ``costs`` holds member 0's cost and ``active`` the number of
-    members still iterating, per call.  ``on_tick(clock)`` runs after each call, outside the
-    intervals (the next one starts when it returns).
+    between calls i-1 and i; ``cpu_intervals`` the same in this process's CPU time (with one
+    thread, what the wall time would be on an idle core).  ``costs`` holds member 0's cost and
+    ``active`` the number of members still iterating, per call.  ``on_tick(clock)`` runs after
+    each call, outside the intervals (the next one starts when it returns).
     """
 
     def __init__(self, on_tick=None):
@@ -83,18 +84,20 @@ class IterationClock:
         self.arm()
 
     def arm(self) -> None:
-        self._last = time.perf_counter()
+        self._last, self._last_cpu = time.perf_counter(), time.process_time()
         self.intervals: list[float] = []
+        self.cpu_intervals: list[float] = []
         self.costs: list[float] = []
         self.active: list[int] = []
 
     def on_iteration(self, iteration: int, cost: torch.Tensor, info) -> None:
         self.intervals.append(time.perf_counter() - self._last)
+        self.cpu_intervals.append(time.process_time() - self._last_cpu)
         self.costs.append(float(cost.reshape(-1)[0]))
         self.active.append(int(info.get("active", cost.numel())))
         if self.on_tick is not None:
             self.on_tick(self)
-        self._last = time.perf_counter()
+        self._last, self._last_cpu = time.perf_counter(), time.process_time()
 
     def on_finish(self, result) -> None:
         pass
@@ -108,13 +111,21 @@ class IterationClock:
         return self.intervals[1:]
 
     def summary(self) -> dict:
-        its = self.iteration_s
+        its, cpu = self.iteration_s, self.cpu_intervals[1:]
         return {"initial_s": self.initial_s, "iteration_s": its, "per_iteration_s": median(its),
+                "iteration_cpu_s": cpu, "per_iteration_cpu_s": median(cpu),
                 "iterations_done": len(its), "cost_trace": self.costs,
                 "active_trace": self.active}
 
 
 # -- the child ------------------------------------------------------------------------------
+def timed_cpu(fn, *args, **kwargs):
+    """(fn(*args, **kwargs), wall seconds, CPU seconds of this process)."""
+    start, cpu = time.perf_counter(), time.process_time()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - start, time.process_time() - cpu
+
+
 def _build(cfg: DictConfig, snap: Snapshot, method: str | None = None):
     """Seed and set threads, warm up, then assemble the full model (timed as ``build_s``).
 
@@ -123,7 +134,7 @@ def _build(cfg: DictConfig, snap: Snapshot, method: str | None = None):
     about a second) out of every timed phase.
     """
     from _burgers import projection
-    from _common import build_problem, make_solver, setup, timed
+    from _common import build_problem, make_solver, setup
 
     dtype = setup(cfg)
     start = time.perf_counter()
@@ -132,8 +143,8 @@ def _build(cfg: DictConfig, snap: Snapshot, method: str | None = None):
     if method is not None:
         projection(tiny, method, 2)
     snap.update(warmup_s=time.perf_counter() - start, baseline_rss_gb=peak_rss_gb())
-    problem, seconds = timed(build_problem, cfg.system, dtype)
-    snap.update(build_s=seconds)
+    problem, seconds, cpu = timed_cpu(build_problem, cfg.system, dtype)
+    snap.update(build_s=seconds, build_cpu_s=cpu)
     return problem
 
 
@@ -168,11 +179,12 @@ def measure_fom(cfg: DictConfig, snap: Snapshot) -> None:
         profiler = cProfile.Profile()
         profiler.enable()
     clock.arm()
-    res = solver.solve(problem.x0, problem.zero_controls())
+    res, _, cpu = timed_cpu(solver.solve, problem.x0, problem.zero_controls())
     if profiler is not None:
         profiler.disable()
     snap.update(
-        **clock.summary(), iterations=int(res.iterations), converged=bool(res.converged),
+        **clock.summary(), solve_cpu_s=cpu, iterations=int(res.iterations),
+        converged=bool(res.converged),
         solver_status=res.statuses()[0].name.lower(), cost=float(res.cost), fom_cost=float(
             res.cost), solve_s=res.wall_time, max_iter=max_iter, profiled=profiler is not None,
         cost_history=[float(v) for v in res.cost_history.reshape(-1)],
@@ -192,30 +204,36 @@ def measure_rom(cfg: DictConfig, snap: Snapshot, method: str) -> None:
     """Reduction set-up (repeated), projection, iLQR on the batch of ROM initial states
     (repeated), then member 0..k-1's controls applied open loop to the full model."""
     from _burgers import projection
-    from _common import make_solver, timed
+    from _common import make_solver
 
     import torch_ilqr as ti
 
     sc = cfg.scaling
     problem = _build(cfg, snap, method)
-    setup_s, proj = [], None
+    setup_s, setup_cpu, proj = [], [], None
     for _ in range(int(sc.repeats)):
-        proj, seconds = projection(problem, method, int(cfg.rom.order))
+        (proj, seconds), _, cpu = timed_cpu(projection, problem, method, int(cfg.rom.order))
         setup_s.append(seconds)
-        snap.update(setup_repeats_s=setup_s, setup_s=median(setup_s))
-    rom, project_s = timed(ti.problems.reduce, problem, proj)
-    snap.update(project_s=project_s, order=int(proj.order))
+        setup_cpu.append(cpu)
+        snap.update(setup_repeats_s=setup_s, setup_s=median(setup_s), setup_cpu_s=median(
+            setup_cpu))
+    rom, project_s, cpu = timed_cpu(ti.problems.reduce, problem, proj)
+    snap.update(project_s=project_s, project_cpu_s=cpu, order=int(proj.order))
     X0 = batch_initial_states(problem.x0, int(sc.batch), float(sc.batch_spread), int(cfg.seed))
     x0r = rom.system.restrict(X0)
-    solve_s, per_it, res, clock = [], [], None, IterationClock()
+    solve_s, solve_cpu, per_it, per_it_cpu = [], [], [], []
+    res, clock = None, IterationClock()
     solver = make_solver(rom, cfg.solver, clock, progress=False)
     for _ in range(int(sc.repeats)):
         clock.arm()
-        res = solver.solve(x0r, rom.zero_controls())
+        res, _, cpu = timed_cpu(solver.solve, x0r, rom.zero_controls())
         solve_s.append(res.wall_time)
+        solve_cpu.append(cpu)
         per_it.append(median(clock.iteration_s))
+        per_it_cpu.append(median(clock.cpu_intervals[1:]))
         snap.update(solve_repeats_s=solve_s, solve_s=median(solve_s),
-                    per_iteration_repeats_s=per_it, per_iteration_s=median(per_it))
+                    solve_cpu_s=median(solve_cpu), per_iteration_repeats_s=per_it,
+                    per_iteration_s=median(per_it), per_iteration_cpu_s=median(per_it_cpu))
     iters = res.iterations.reshape(-1).double()
     snap.update(
         initial_s=clock.initial_s, iteration_s=clock.iteration_s, iterations=int(iters[0]),
@@ -234,9 +252,9 @@ def measure_rom(cfg: DictConfig, snap: Snapshot, method: str) -> None:
             X = problem.dynamics.rollout(X0[:k], U)
             return problem.cost.evaluate(X, U)
 
-        J, seconds = timed(evaluate)
-        snap.update(fom_eval_s=seconds, fom_eval_members=k, fom_cost=float(J[0]),
-                    fom_costs=[float(v) for v in J])
+        J, seconds, cpu = timed_cpu(evaluate)
+        snap.update(fom_eval_s=seconds, fom_eval_cpu_s=cpu, fom_eval_members=k,
+                    fom_cost=float(J[0]), fom_costs=[float(v) for v in J])
 
 
 def child_main(spec_path: str, snapshot_path: str) -> int:
@@ -264,13 +282,34 @@ def thread_environment(threads: int) -> dict[str, str]:
     return env
 
 
+OOM_MESSAGES = ("can't allocate memory", "Unable to allocate", "MemoryError", "std::bad_alloc",
+                "out of memory")
+
+
+def memory_limit_bytes(limit_gb: float) -> int:
+    """The address-space cap of a measurement process: ``limit_gb``, or with 0, the memory
+    available now less 1 GB (so that on a shared machine an allocation fails inside the
+    process instead of waking the kernel's OOM killer)."""
+    if limit_gb > 0:
+        return int(limit_gb * 1e9)
+    available = None
+    if os.path.exists("/proc/meminfo"):
+        for line in open("/proc/meminfo"):
+            if line.startswith("MemAvailable:"):
+                available = int(line.split()[1]) * 1024
+    if available is None:
+        return resource.RLIM_INFINITY
+    return max(available - 10**9, 10**9)
+
+
 def run_path(kind: str, cfg: DictConfig, job_dir: Path) -> dict:
     """Measure path ``kind`` of the point ``cfg`` in a fresh process; its record.
 
-    The record is the child's last snapshot plus ``status`` (ok, timeout, killed: a signal,
-    e.g. the kernel's OOM killer, or failed: a Python error, see ``log``), ``wall_s`` (process
-    start to end), ``peak_rss_gb`` (the whole process's, from ``wait4``) and the load average
-    before and after.
+    The record is the child's last snapshot plus ``status`` (ok; timeout; out_of_memory: an
+    allocation beyond ``scaling.memory_limit_gb`` failed; killed: a signal; failed: another
+    error, see ``error`` and ``log``), ``wall_s`` (process start to end), ``cpu_s`` (its user +
+    system CPU time), ``peak_rss_gb`` (the whole process's, from ``wait4``), ``memory_limit_gb``
+    and the load average before and after.
     """
     if kind not in KINDS:
         raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
@@ -280,12 +319,17 @@ def run_path(kind: str, cfg: DictConfig, job_dir: Path) -> dict:
     spec.write_text(json.dumps({"kind": kind, "cfg": OmegaConf.to_container(cfg, resolve=True)}))
     snap_path.unlink(missing_ok=True)
     limit = float(cfg.scaling.time_limit_s)
+    mem_limit = memory_limit_bytes(float(cfg.scaling.memory_limit_gb))
+
+    def cap_memory():  # runs in the child, before it executes Python
+        resource.setrlimit(resource.RLIMIT_AS, (mem_limit, mem_limit))
+
     load_before = os.getloadavg()
     start = time.perf_counter()
     with open(log_path, "w") as log:
         proc = subprocess.Popen([sys.executable, __file__, str(spec), str(snap_path)],
                                 env=thread_environment(int(cfg.threads)), stdout=log,
-                                stderr=subprocess.STDOUT)
+                                stderr=subprocess.STDOUT, preexec_fn=cap_memory)
         stopped = threading.Event()
 
         def stop():
@@ -301,15 +345,19 @@ def run_path(kind: str, cfg: DictConfig, job_dir: Path) -> dict:
         proc.returncode = os.waitstatus_to_exitcode(status)
     record = json.loads(snap_path.read_text()) if snap_path.exists() else {"kind": kind}
     code = proc.returncode
+    tail = log_path.read_text()[-2000:]
+    status = ("timeout" if stopped.is_set() else "ok" if code == 0 and record.get("finished")
+              else "killed" if code < 0 else "failed")
+    if status == "failed" and any(m in tail for m in OOM_MESSAGES):
+        status = "out_of_memory"
     record.update(
-        status="timeout" if stopped.is_set() else "ok" if code == 0 and record.get("finished")
-        else "killed" if code < 0 else "failed",
-        exit_code=code, wall_s=time.perf_counter() - start, time_limit_s=limit,
-        peak_rss_gb=usage.ru_maxrss * 1024 / 1e9, load_before=load_before,
-        load_after=os.getloadavg(), log=log_path.name,
+        status=status, exit_code=code, wall_s=time.perf_counter() - start, time_limit_s=limit,
+        cpu_s=usage.ru_utime + usage.ru_stime, peak_rss_gb=usage.ru_maxrss * 1024 / 1e9,
+        memory_limit_gb=None if mem_limit == resource.RLIM_INFINITY else mem_limit / 1e9,
+        load_before=load_before, load_after=os.getloadavg(), log=log_path.name,
     )
-    if record["status"] == "failed":
-        record["error"] = log_path.read_text()[-2000:]
+    if status in ("failed", "out_of_memory"):
+        record["error"] = tail
     return record
 
 

@@ -49,6 +49,9 @@ def check(cfg: DictConfig) -> list[str]:
     if kinds != ["fom"] and cfg.system.name != "burgers":
         raise ValueError(f"the ROM paths reduce the Burgers model; system.name is "
                          f"{cfg.system.name!r}")
+    if kinds != ["fom"] and not 1 <= int(cfg.rom.order) <= int(cfg.system.n):
+        raise ValueError(f"rom.order must be in [1, system.n = {cfg.system.n}], got "
+                         f"{cfg.rom.order}")
     for key, least in (("batch", 1), ("repeats", 1), ("fom_max_iter", 1),
                        ("fom_eval_members", 0)):
         if int(sc[key]) < least:

@@ -13,7 +13,8 @@ One job of the app measures one point (n = ``system.n``, N = ``system.horizon``,
   (Gramians + SVD), the projection, iLQR on the order ``rom.order`` ROM, and its controls
   applied to the full model.
 
-Each path runs in a fresh process (its peak RSS is its own), stopped after ``time_limit_s``.
+Each path runs in a fresh process (its peak RSS is its own), stopped after ``time_limit_s``
+and capped at ``memory_limit_gb``.
 """
 
 from __future__ import annotations
@@ -31,6 +32,9 @@ class ScalingConfig:
     batch_spread: float = 0.2    # ... ξ_0 = 0, ξ_b ~ U[-1, 1] (seeded), solved as one batch
     fom_max_iter: int = 500      # iteration cap of the FOM path (2-3: per-iteration time only)
     time_limit_s: float = 600.0  # a path still running then is stopped; what it did is kept
+    # address-space cap of a path's process, GB; 0: the memory available at its start less
+    # 1 GB, so that an allocation fails in it (status out_of_memory) on a shared machine
+    memory_limit_gb: float = 0.0
     repeats: int = 3             # reduction and ROM solve repeated in their process (medians)
     fom_eval_members: int = 16   # ROM controls of at most this many members applied to the FOM
     profile: bool = False        # cProfile the FOM solve: time in linearize/backward/forward

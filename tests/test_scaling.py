@@ -1,0 +1,186 @@
+"""The scaling study (issue 7): its config, its fits on synthetic data, and a seconds-long
+multirun sweep read back through results.json, the report and TensorBoard."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from torch_ilqr.config import register_configs
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "experiments"))
+
+import scaling  # noqa: E402
+import scaling_report as report  # noqa: E402
+from _scaling import IterationClock, batch_initial_states  # noqa: E402
+from test_experiments import read_scalars, run_app  # noqa: E402
+
+register_configs()
+PRESETS = ["scaling_n", "scaling_n_rom", "scaling_N", "scaling_batch", "scaling_quick"]
+
+
+def compose_scaling(overrides=()):
+    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
+        return compose("scaling", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_presets_compose(preset):
+    cfg = compose_scaling([f"experiment={preset}"])
+    assert cfg.scaling.time_limit_s > 0 and cfg.system.name == "burgers"
+
+
+def test_default_point_is_the_thesis_setup():
+    cfg = compose_scaling()
+    assert (cfg.system.n, cfg.system.horizon, cfg.rom.order, cfg.threads) == (101, 500, 5, 1)
+    assert scaling.check(cfg) == ["fom", "bt", "lqgbt"]
+    assert scaling.point_config(cfg).system.dt == pytest.approx(0.01)
+    assert scaling.point_config(compose_scaling(["system.horizon=1000"])).system.dt == 0.005
+
+
+def test_other_apps_have_no_scaling_node():
+    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
+        assert compose("burgers_closed_loop").scaling is None
+
+
+@pytest.mark.parametrize("override", ["scaling.foo=1", "scaling.batch=many"])
+def test_schema_rejects_unknown_keys_and_wrong_types(override):
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException):
+        compose_scaling([override])
+
+
+@pytest.mark.parametrize("overrides,match", [
+    (["scaling.batch=0"], "scaling.batch"), (["scaling.time_limit_s=0"], "time_limit_s"),
+    (["scaling.fom=false", "rom=none"], "nothing to measure"),
+    (["rom.order=200"], "rom.order"), (["scaling.batch_spread=-1"], "batch_spread")])
+def test_check_rejects_bad_options(overrides, match):
+    with pytest.raises(ValueError, match=match):
+        scaling.check(compose_scaling(overrides))
+
+
+def test_check_needs_the_scaling_node():
+    cfg = OmegaConf.create({"scaling": None})
+    with pytest.raises(ValueError, match="conf/scaling.yaml"):
+        scaling.check(cfg)
+
+
+# -- fits ---------------------------------------------------------------------------------
+def test_power_law_fit_recovers_a_known_exponent():
+    x = np.array([51.0, 101, 201, 401, 801])
+    exact = report.power_law_fit(x, 3e-6 * x**2.4)
+    assert exact.exponent == pytest.approx(2.4) and exact.prefactor == pytest.approx(3e-6)
+    assert exact.r2 == pytest.approx(1.0) and exact.exponent_se == pytest.approx(0, abs=1e-9)
+    rng = np.random.default_rng(0)
+    t = 3e-6 * x**2.4 * np.exp(0.1 * rng.standard_normal(x.size))
+    noisy = report.power_law_fit(x, t)
+    assert abs(noisy.exponent - 2.4) < 3 * noisy.exponent_se and 0.9 < noisy.r2 < 1
+    assert noisy.solve_for(float(noisy(400.0))) == pytest.approx(400.0)
+    two = report.power_law_fit([10, 20], [1, 8])
+    assert two.exponent == pytest.approx(3) and two.exponent_se is None and two.cov is None
+
+
+@pytest.mark.parametrize("x,t", [([1, 2], [1, -1]), ([1, 1], [1, 2]), ([1, 2, 3], [1, 2])])
+def test_power_law_fit_rejects_bad_data(x, t):
+    with pytest.raises(ValueError):
+        report.power_law_fit(x, t)
+
+
+def test_crossing_of_two_fits():
+    x = np.array([5.0, 10, 20, 40, 80])
+    rng = np.random.default_rng(1)
+    a = report.power_law_fit(x, 0.01 * x**3 * np.exp(0.05 * rng.standard_normal(5)))
+    b = report.power_law_fit(x, 1.0 * x * np.exp(0.05 * rng.standard_normal(5)))
+    c = report.crossing(a, b)  # 0.01 x^3 = x at x = 10
+    assert c["x"] == pytest.approx(10, rel=0.2) and c["interval"][0] < c["x"] < c["interval"][1]
+    assert c["inside"]
+    assert report.crossing(a, a) is None
+
+
+def test_bracketed_crossings_interpolate_in_log_log():
+    x = [10, 100, 1000]
+    assert report.bracketed_crossings(x, [1, 100, 10000], [10, 10, 10]) == [pytest.approx(
+        math.sqrt(1000), rel=1e-9)]
+    assert report.bracketed_crossings(x, [1, 2, 3], [10, 10, 10]) == []
+
+
+def test_iteration_clock_and_batch_states():
+    clock = IterationClock()
+    for it in range(3):
+        clock.on_iteration(it, torch.tensor([5.0 - it, 9.0]), {"active": 2 - it})
+    assert len(clock.iteration_s) == 2 and clock.initial_s >= 0
+    assert clock.costs == [5.0, 4.0, 3.0] and clock.active == [2, 1, 0]
+    x0 = torch.arange(1.0, 4.0)
+    X0 = batch_initial_states(x0, 5, 0.2, seed=0)
+    assert X0.shape == (5, 3) and torch.equal(X0[0], x0)
+    ratio = X0[:, 0] / x0[0]
+    assert bool(((ratio >= 0.8) & (ratio <= 1.2)).all())
+
+
+# -- the app --------------------------------------------------------------------------------
+@pytest.mark.subprocess
+def test_tiny_sweep_results_report_and_tensorboard(tmp_path):
+    sweep = tmp_path / "sweep"
+    run_app("scaling", f"hydra.sweep.dir={sweep}", "experiment=scaling_quick", "rom=bt",
+            "system.n=12,16", multirun=True)
+    jobs = sorted(sweep.glob("*/results.json"))
+    assert len(jobs) == 2
+    for path in jobs:
+        res = json.loads(path.read_text())
+        assert res["point"]["N"] == 20 and res["point"]["n"] in (12, 16)
+        assert res["environment"]["threads"] == 1 and len(res["environment"]["load_average"]) == 3
+        assert set(res["paths"]) == {"fom", "bt"}
+        for rec in res["paths"].values():
+            assert rec["status"] == "ok" and rec["complete"], rec.get("error")
+            assert rec["per_iteration_s"] > 0 and rec["path_s"] > 0 and rec["peak_rss_gb"] > 0.05
+            assert rec["per_iteration_cpu_s"] > 0 and rec["cpu_s"] > 0
+            assert len(rec["iteration_s"]) == rec["iterations"] >= 1
+            assert rec["fom_cost"] > 0
+        bt = res["paths"]["bt"]
+        assert bt["setup_s"] > 0 and 0 < bt["rom_cost"] and bt["fom_eval_members"] == 1
+        fom_tb = read_scalars(path.parent / "tb", "fom/iteration_s")
+        assert len(fom_tb) == res["paths"]["fom"]["iterations"]
+        assert (path.parent / "time_to_cost.png").exists()
+    proc = subprocess.run([sys.executable, str(REPO / "experiments" / "scaling_report.py"),
+                           str(sweep), "--n-ref", "12", "--N-ref", "20"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    md = (sweep / "scaling.md").read_text()
+    assert "Fitted exponents" in md and "| 16 |" in md and "Break-even" in md
+    assert (sweep / "scaling_n.png").exists()
+    fits = json.loads((sweep / "scaling_fits.json").read_text())
+    assert "fom_per_iteration" in fits["n"]["fits"]
+    assert len(read_scalars(sweep / "tb", "scaling_n/fom_per_iteration")) == 2
+    summary = subprocess.run([sys.executable, str(REPO / "experiments" / "summarize.py"),
+                              str(sweep), "--x", "system.n", "--group", "rom.method",
+                              "--y", "paths.fom.per_iteration_s"],
+                             capture_output=True, text=True, timeout=120)
+    assert summary.returncode == 0, summary.stderr
+    assert "| bt | 12 |" in (sweep / "summary.md").read_text()
+
+
+@pytest.mark.subprocess
+def test_a_path_over_its_time_limit_is_recorded_not_fatal(tmp_path):
+    run_app("scaling", f"hydra.run.dir={tmp_path}", "experiment=scaling_quick", "rom=none",
+            "scaling.time_limit_s=0.5", "logger=none")
+    rec = json.loads((tmp_path / "results.json").read_text())["paths"]["fom"]
+    assert rec["status"] == "timeout" and not rec["complete"] and rec["wall_s"] < 30
+
+
+@pytest.mark.subprocess
+def test_a_path_over_its_memory_cap_is_out_of_memory(tmp_path):
+    # the n = 30000 model's dense M⁻¹ alone is 7.2 GB: its allocation fails in the child
+    run_app("scaling", f"hydra.run.dir={tmp_path}", "experiment=scaling_quick", "rom=none",
+            "system.n=30000", "scaling.memory_limit_gb=3", "logger=none")
+    rec = json.loads((tmp_path / "results.json").read_text())["paths"]["fom"]
+    assert rec["status"] == "out_of_memory" and rec["memory_limit_gb"] == 3.0
+    assert "Unable to allocate" in rec["error"] and rec["peak_rss_gb"] < 3
