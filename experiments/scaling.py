@@ -85,12 +85,12 @@ def environment(cfg: DictConfig) -> dict:
 
 
 def finish_record(kind: str, rec: dict) -> dict:
-    """Add ``path_s`` (the path's own time, model assembly excluded) and ``complete``."""
-    if kind == "fom":
-        rec["path_s"] = rec.get("solve_s")
-    else:
-        parts = [rec.get(k) for k in ("setup_s", "project_s", "solve_s")]
-        rec["path_s"] = sum(parts) if all(p is not None for p in parts) else None
+    """Add ``path_s`` and ``path_cpu_s`` (the path's own wall / CPU time, model assembly
+    excluded: the FOM solve, or set-up + projection + ROM solve) and ``complete``."""
+    stems = ("solve",) if kind == "fom" else ("setup", "project", "solve")
+    for suffix in ("_s", "_cpu_s"):
+        parts = [rec.get(stem + suffix) for stem in stems]
+        rec["path" + suffix] = sum(parts) if all(p is not None for p in parts) else None
     rec["complete"] = bool(rec["status"] == "ok" and rec.get("converged"))
     return rec
 

@@ -36,9 +36,12 @@ LABELS = {"fom": "FOM", "bt": "BT", "lqgbt": "LQG-BT"}
 THESIS = ("Sec. 2.2.1: O(N (n^2.4 + m^2.4)) per iteration (\"state of the art\" matrix "
           "multiplication and inversion); Sec. 1.2.1: per-iteration time \"increases "
           "quadratically\" with the dimension")
-NUMERIC = ("per_iteration_s", "path_s", "solve_s", "setup_s", "project_s", "initial_s",
-           "build_s", "fom_eval_s", "peak_rss_gb", "baseline_rss_gb", "fom_cost", "cost",
-           "rom_cost", "iterations", "iterations_done", "iterations_max", "wall_s")
+CLOCKS = {"wall": "_s", "cpu": "_cpu_s"}  # field suffix of each clock
+NUMERIC = tuple(f"{stem}{suffix}" for stem in (
+    "per_iteration", "path", "solve", "setup", "project", "initial", "build", "fom_eval")
+                for suffix in CLOCKS.values()) + (
+    "peak_rss_gb", "baseline_rss_gb", "fom_cost", "cost", "rom_cost", "iterations",
+    "iterations_done", "iterations_max", "wall_s", "cpu_s")
 
 
 # -- fits -----------------------------------------------------------------------------------
@@ -173,7 +176,6 @@ def aggregate(recs: list[dict]) -> dict:
         vals = [float(r[key]) for r in timing if isinstance(r.get(key), (int, float))
                 and not isinstance(r.get(key), bool)]
         out[key] = statistics.median(vals) if vals else None
-    out["stopped_at_s"] = max((r.get("wall_s") or 0 for r in timing), default=None)
     return out
 
 
@@ -185,6 +187,50 @@ def axis(rows, name: str, n_ref: int, N_ref: int) -> list[dict]:
 
 
 # -- series ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Series:
+    """A timing of one path: the record field ``stem`` + the clock's suffix (``_s`` wall,
+    ``_cpu_s`` CPU); ``complete``: only where the path ran to convergence."""
+
+    kind: str
+    stem: str
+    complete: bool
+    label: str
+
+    def field(self, clock: str) -> str:
+        return self.stem + CLOCKS[clock]
+
+
+def _series() -> dict[str, Series]:
+    out = {"fom_per_iteration": Series("fom", "per_iteration", False, "FOM iLQR, per iteration"),
+           "fom_total": Series("fom", "path", True, "FOM iLQR, to convergence")}
+    for kind, gramians in (("bt", "Lyapunov"), ("lqgbt", "Riccati")):
+        name = LABELS[kind]
+        out.update({
+            f"{kind}_setup": Series(kind, "setup", False, f"{name} set-up ({gramians} + SVD)"),
+            f"{kind}_rom_per_iteration": Series(kind, "per_iteration", False,
+                                                f"ROM iLQR ({name}), per iteration"),
+            f"{kind}_rom_total": Series(kind, "solve", True,
+                                        f"ROM iLQR ({name}), to convergence"),
+            f"{kind}_path": Series(kind, "path", True,
+                                   f"{name} path: set-up + projection + ROM iLQR")})
+    return out
+
+
+SERIES = _series()
+MEMORY = {kind: f"{LABELS[kind]} path peak RSS" for kind in KINDS}
+# the thesis's statements (or the textbook count where it states none), per axis and series
+CLAIMS = {
+    "n": {"fom_per_iteration": "n^2.4 (Sec. 2.2.1); \"quadratic\" (Sec. 1.2.1)",
+          "bt_rom_per_iteration": "n^0 (r fixed)", "lqgbt_rom_per_iteration": "n^0 (r fixed)",
+          "bt_setup": "– (dense Lyapunov: n^3)", "lqgbt_setup": "– (dense Riccati: n^3)"},
+    "N": {"fom_per_iteration": "N^1", "bt_rom_per_iteration": "N^1",
+          "lqgbt_rom_per_iteration": "N^1",
+          "fom_total": "N^1 to N^2 (1 to O(N) iterations, Secs. 2.2.1, 2.4.2)"},
+    "B": {"bt_rom_per_iteration": "– (B^1 for B separate solves)"},
+}
+
+
 def value(row, kind: str, key: str, complete: bool = False):
     rec = row.get(kind)
     if rec is None or rec.get(key) is None:
@@ -194,36 +240,22 @@ def value(row, kind: str, key: str, complete: bool = False):
     return rec[key]
 
 
-SERIES = {  # name: (kind, field, needs convergence, label)
-    "fom_per_iteration": ("fom", "per_iteration_s", False, "FOM iLQR, per iteration"),
-    "fom_total": ("fom", "path_s", True, "FOM iLQR, to convergence"),
-    "bt_setup": ("bt", "setup_s", False, "BT set-up (Gramians + SVD)"),
-    "lqgbt_setup": ("lqgbt", "setup_s", False, "LQG-BT set-up (Riccati + SVD)"),
-    "bt_rom_per_iteration": ("bt", "per_iteration_s", False, "ROM iLQR (BT), per iteration"),
-    "bt_rom_total": ("bt", "solve_s", True, "ROM iLQR (BT), to convergence"),
-    "lqgbt_rom_per_iteration": ("lqgbt", "per_iteration_s", False,
-                                "ROM iLQR (LQG-BT), per iteration"),
-    "lqgbt_rom_total": ("lqgbt", "solve_s", True, "ROM iLQR (LQG-BT), to convergence"),
-    "bt_path": ("bt", "path_s", True, "BT path: set-up + projection + ROM iLQR"),
-    "lqgbt_path": ("lqgbt", "path_s", True, "LQG-BT path: set-up + projection + ROM iLQR"),
-    "fom_peak_rss": ("fom", "peak_rss_gb", False, "FOM path peak RSS"),
-    "bt_peak_rss": ("bt", "peak_rss_gb", False, "BT path peak RSS"),
-    "lqgbt_peak_rss": ("lqgbt", "peak_rss_gb", False, "LQG-BT path peak RSS"),
-}
-
-
-def series(rows, x: str, name: str) -> tuple[list[float], list[float]]:
-    kind, key, complete, _ = SERIES[name]
-    pts = [(r[x], value(r, kind, key, complete)) for r in rows]
+def series(rows, x: str, name: str, clock: str = "wall") -> tuple[list[float], list[float]]:
+    """(x values, times) of a SERIES name, or (x, GB) of a MEMORY kind; positive values only."""
+    if name in MEMORY:
+        pts = [(r[x], value(r, name, "peak_rss_gb")) for r in rows]
+    else:
+        sr = SERIES[name]
+        pts = [(r[x], value(r, sr.kind, sr.field(clock), sr.complete)) for r in rows]
     pts = [(a, b) for a, b in pts if b is not None and b > 0]
     return [a for a, _ in pts], [b for _, b in pts]
 
 
-def fits_for(rows, x: str, names, tail: int = 3) -> dict:
+def fits_for(rows, x: str, names, clock: str = "wall", tail: int = 3) -> dict:
     """Fits of each series over all its points, and over its ``tail`` largest x."""
     out = {}
     for name in names:
-        xs, ts = series(rows, x, name)
+        xs, ts = series(rows, x, name, clock)
         if len(set(xs)) < 2:
             continue
         entry = {"all": power_law_fit(xs, ts)}
@@ -234,15 +266,17 @@ def fits_for(rows, x: str, names, tail: int = 3) -> dict:
 
 
 # -- the analyses ---------------------------------------------------------------------------
-def break_even(rows, fits: dict) -> dict:
-    """FOM iLQR to convergence against each reduce-then-solve path, including its set-up."""
+def break_even(rows, fits: dict, clock: str = "wall") -> dict:
+    """FOM iLQR to convergence against each reduce-then-solve path (set-up included): the
+    speed-up at each n where both converged, crossings between measured points, and where
+    the power-law fits of the two totals cross (with its 68 % interval)."""
     out = {}
+    key = "path" + CLOCKS[clock]
     for kind in ("bt", "lqgbt"):
-        both = [r for r in rows if value(r, "fom", "path_s", True) and value(r, kind, "path_s",
-                                                                              True)]
+        both = [r for r in rows if value(r, "fom", key, True) and value(r, kind, key, True)]
         ns = [r["n"] for r in both]
-        tf = [r["fom"]["path_s"] for r in both]
-        tr = [r[kind]["path_s"] for r in both]
+        tf = [r["fom"][key] for r in both]
+        tr = [r[kind][key] for r in both]
         entry = {"n": ns, "fom_s": tf, "rom_path_s": tr,
                  "speedup": [a / b for a, b in zip(tf, tr, strict=True)],
                  "measured_crossings": bracketed_crossings(ns, tf, tr) if ns else []}
@@ -253,8 +287,9 @@ def break_even(rows, fits: dict) -> dict:
 
 
 def largest_n(rows, fits: dict, limit: float) -> dict:
-    """Per path: the largest measured n that ran to convergence within ``limit`` seconds
-    (model assembly included), the smallest that did not, and the fitted n at the limit."""
+    """Per path: the largest measured n that ran to convergence within ``limit`` wall seconds
+    (model assembly included), the smallest above it that did not (and why), and the n at
+    which the fitted to-convergence time reaches the limit (``fits`` by clock)."""
     out = {}
     for kind, fit_name in (("fom", "fom_total"), ("bt", "bt_path"), ("lqgbt", "lqgbt_path")):
         ok, not_ok = [], []
@@ -263,15 +298,16 @@ def largest_n(rows, fits: dict, limit: float) -> dict:
             if rec is None or rec["runs"] == 0:
                 continue
             total = (rec.get("build_s") or 0) + (rec.get("path_s") or 0)
-            (ok if rec["complete"] and total <= limit else not_ok).append((r["n"], total, rec))
-        entry = {"largest_ok": max(ok, key=lambda e: e[0])[0] if ok else None,
-                 "smallest_not_ok": min((e[0] for e in not_ok if not ok or e[0] > max(
-                     o[0] for o in ok)), default=None),
-                 "not_ok": {e[0]: {"status": e[2]["status"], "iterations_done": e[2].get(
-                     "iterations_done") or e[2].get("iterations"), "wall_s": e[2].get("wall_s"),
-                                   "peak_rss_gb": e[2].get("peak_rss_gb")} for e in not_ok}}
-        if fit_name in fits:
-            entry["fitted_n_at_limit"] = fits[fit_name]["all"].solve_for(limit)
+            (ok if rec["complete"] and total <= limit else not_ok).append((r["n"], rec))
+        best = max((n for n, _ in ok), default=None)
+        above = [(n, rec) for n, rec in not_ok if best is None or n > best]
+        entry = {"largest_ok": best, "smallest_not_ok": min((n for n, _ in above), default=None),
+                 "not_ok": {n: {"status": rec["status"], "wall_s": rec.get("wall_s"),
+                                "iterations_done": rec.get("iterations_done"),
+                                "peak_rss_gb": rec.get("peak_rss_gb")} for n, rec in above}}
+        for clock, by_clock in fits.items():
+            if fit_name in by_clock:
+                entry[f"fitted_n_at_limit_{clock}"] = by_clock[fit_name]["all"].solve_for(limit)
         out[kind] = entry
     return out
 
@@ -285,70 +321,120 @@ def fmt(v, digits: int = 3) -> str:
     if isinstance(v, int):
         return str(v)
     if isinstance(v, float):
-        if not math.isfinite(v):
-            return str(v)
-        return f"{v:.{digits}g}"
+        return f"{v:.{digits}g}" if math.isfinite(v) else str(v)
     return str(v)
 
 
-def _total_cell(rec: dict | None, key: str = "path_s") -> str:
-    """A to-convergence time, or the lower bound of one that was stopped."""
+def _pair(rec: dict | None, stem: str, complete: bool = False) -> str:
+    """"wall / CPU" of a field, or for a path stopped before convergence a lower bound."""
     if rec is None:
         return "–"
-    if rec["complete"]:
-        return fmt(rec.get(key))
-    done = rec.get("iterations_done") or rec.get("iterations")
-    status = "/".join(rec["status"])
-    return f"> {fmt(rec.get('stopped_at_s'))} ({status}, {fmt(done)} it)"
+    if complete and not rec["complete"]:
+        done = rec.get("iterations_done")
+        return (f"> {fmt(rec.get('wall_s'))} / {fmt(rec.get('cpu_s'))} "
+                f"({'/'.join(rec['status'])}, {fmt(done)} it)")
+    return f"{fmt(rec.get(stem + '_s'))} / {fmt(rec.get(stem + '_cpu_s'))}"
+
+
+def _md_table(head: list[str], body: list[list[str]]) -> list[str]:
+    return (["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+            + ["| " + " | ".join(row) + " |" for row in body])
 
 
 def time_table(rows, x: str) -> list[str]:
-    head = (f"| {x} | FOM s/it | FOM it | FOM to conv. [s] | BT set-up [s] | BT ROM s/it | "
-            "BT ROM it | BT ROM solve [s] | BT path [s] | LQG-BT set-up [s] | LQG-BT ROM s/it | "
-            "LQG-BT ROM it | LQG-BT ROM solve [s] | LQG-BT path [s] | load (1 min) |")
-    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    head = [x, "FOM s/it", "FOM it", "FOM to conv. [s]"]
+    for kind in ("bt", "lqgbt"):
+        head += [f"{LABELS[kind]} set-up [s]", f"{LABELS[kind]} ROM s/it",
+                 f"{LABELS[kind]} ROM it", f"{LABELS[kind]} ROM solve [s]",
+                 f"{LABELS[kind]} path [s]"]
+    head.append("load (1 min)")
+    body = []
     for r in rows:
-        f, cells = r.get("fom"), [str(r[x])]
-        cells += [fmt(value(r, "fom", "per_iteration_s")),
-                  fmt(value(r, "fom", "iterations_done") if f and not f["complete"]
-                      else value(r, "fom", "iterations")), _total_cell(f)]
+        fom = r.get("fom")
+        its = None if fom is None else fom["iterations"] if fom["complete"] else fom[
+            "iterations_done"]
+        cells = [str(r[x]), _pair(fom, "per_iteration"), fmt(its), _pair(fom, "path", True)]
         for kind in ("bt", "lqgbt"):
             rec = r.get(kind)
-            cells += [fmt(value(r, kind, "setup_s")), fmt(value(r, kind, "per_iteration_s")),
-                      fmt(value(r, kind, "iterations")), _total_cell(rec, "solve_s"),
-                      _total_cell(rec)]
+            cells += [_pair(rec, "setup"), _pair(rec, "per_iteration"),
+                      fmt(value(r, kind, "iterations")), _pair(rec, "solve", True),
+                      _pair(rec, "path", True)]
         cells.append(", ".join(f"{v:.1f}" for v in r["load"]))
-        lines.append("| " + " | ".join(cells) + " |")
-    return lines
+        body.append(cells)
+    return _md_table(head, body)
 
 
 def cost_table(rows, x: str) -> list[str]:
-    head = (f"| {x} | FOM iLQR cost | BT ROM cost | BT: FOM cost of its control | LQG-BT ROM cost "
-            "| LQG-BT: FOM cost of its control | peak RSS FOM / BT / LQG-BT [GB] | "
-            "FOM eval. [s] BT / LQG-BT |")
-    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    head = [x, "FOM iLQR cost", "BT ROM cost", "BT: FOM cost of its control", "LQG-BT ROM cost",
+            "LQG-BT: FOM cost of its control", "peak RSS FOM / BT / LQG-BT [GB]",
+            "FOM evaluation BT / LQG-BT [s]"]
+    body = []
     for r in rows:
-        fom = r.get("fom")
         fom_cost = fmt(value(r, "fom", "cost"), 5)
-        if fom is not None and not fom["complete"] and fom_cost != "–":
+        if r.get("fom") is not None and not r["fom"]["complete"] and fom_cost != "–":
             fom_cost += " (not converged)"
         cells = [str(r[x]), fom_cost]
         for kind in ("bt", "lqgbt"):
             cells += [fmt(value(r, kind, "rom_cost"), 5), fmt(value(r, kind, "fom_cost"), 5)]
         cells.append(" / ".join(fmt(value(r, k, "peak_rss_gb")) for k in KINDS))
         cells.append(" / ".join(fmt(value(r, k, "fom_eval_s")) for k in ("bt", "lqgbt")))
-        lines.append("| " + " | ".join(cells) + " |")
+        body.append(cells)
+    return _md_table(head, body)
+
+
+def fit_table(fits: dict, var: str) -> list[str]:
+    """fits: {"wall": {...}, "cpu": {...}} of one axis."""
+    head = ["series", "p (wall), all points", "p (CPU), all points", "p (CPU), largest 3",
+            "thesis"]
+    body = []
+    for name in SERIES:
+        if name not in fits["wall"] and name not in fits["cpu"]:
+            continue
+        cells = [SERIES[name].label]
+        for clock, part in (("wall", "all"), ("cpu", "all"), ("cpu", "largest_3")):
+            f = fits[clock].get(name, {}).get(part)
+            cells.append(f.describe() if f else "–")
+        cells.append(CLAIMS.get(var, {}).get(name, ""))
+        body.append(cells)
+    return _md_table(head, body)
+
+
+def break_even_lines(be: dict, clock: str) -> list[str]:
+    lines = []
+    for kind, e in be.items():
+        sp = ", ".join(f"n={n}: {s:.3g}x" for n, s in zip(e["n"], e["speedup"], strict=True))
+        lines.append(f"- {LABELS[kind]} ({clock} time): FOM time / (set-up + projection + ROM "
+                     f"iLQR) = {sp or '–'}.")
+        crossings = e["measured_crossings"]
+        lines.append("  Crossing between measured points (log-log interpolation): "
+                     + (", ".join(f"n ≈ {c:.0f}" for c in crossings) if crossings else "none")
+                     + ".")
+        fc = e.get("fit_crossing")
+        if fc:
+            iv = fc["interval"]
+            lines.append(f"  The two power-law fits cross at n ≈ {fc['x']:.3g}"
+                         + (f" (68 % interval {iv[0]:.3g} to {iv[1]:.3g})" if iv else "")
+                         + ("" if fc["inside"] else
+                            ", outside the measured range: an extrapolation") + ".")
     return lines
 
 
-def fit_table(fits: dict, var: str, claim: str) -> list[str]:
-    lines = [f"| series | exponent of {var}, all points | largest 3 points | thesis |",
-             "|---|---|---|---|"]
-    for name, entry in fits.items():
-        tail = entry.get("largest_3")
-        thesis = claim if "per_iteration" in name else ""
-        lines.append(f"| {SERIES[name][3]} | {entry['all'].describe()} | "
-                     f"{tail.describe() if tail else '–'} | {thesis} |")
+def largest_lines(big: dict, limit: float) -> list[str]:
+    lines = []
+    for kind, e in big.items():
+        line = (f"- {LABELS[kind]} path: largest measured n that converged within {limit:g} s: "
+                f"{fmt(e['largest_ok'])}; smallest larger n that did not: "
+                f"{fmt(e['smallest_not_ok'])}")
+        for n, info in sorted(e["not_ok"].items()):
+            line += (f" (n = {n}: {'/'.join(info['status'])} after {fmt(info['wall_s'])} s, "
+                     f"{fmt(info['iterations_done'])} iterations done, peak "
+                     f"{fmt(info['peak_rss_gb'])} GB)")
+        fitted = [f"{e[k]:.3g} ({k.rsplit('_', 1)[-1]} fit)" for k in
+                  ("fitted_n_at_limit_wall", "fitted_n_at_limit_cpu") if k in e]
+        if fitted:
+            line += f". Fitted to-convergence time reaches {limit:g} s at n ≈ " + \
+                    ", ".join(fitted) + " (extrapolated)"
+        lines.append(line + ".")
     return lines
 
 
@@ -356,21 +442,18 @@ def profile_lines(rows) -> list[str]:
     profiled = [(r, r["fom"]["profile"]) for r in rows if r.get("fom") and r["fom"]["profile"]]
     if not profiled:
         return []
-    lines = ["", "### Where a FOM iteration goes (cProfile, cumulative time)", "",
-             "| n | N | profiled solve [s] | linearize | backward pass | forward pass | initial "
-             "rollout | of which linalg.solve | of which the quadratic term's Jacobian |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    head = ["n", "N", "profiled solve [s]", "linearize", "backward pass", "forward pass",
+            "initial rollout", "linalg.solve (all)", "quadratic-term Jacobian (all)",
+            "Riccati steps"]
+    body = []
     for r, p in profiled:
         ph = p["phases"]
-
-        def share(k, ph=ph):
-            return f"{100 * (ph[k]['share'] or 0):.0f} %"
-
-        lines.append(f"| {r['n']} | {r['N']} | {fmt(p['total_s'])} | {share('linearize')} | "
-                     f"{share('backward_pass')} | {share('forward_pass')} | "
-                     f"{share('initial_rollout')} | {share('linalg_solve')} | "
-                     f"{share('quadratic_jacobian')} |")
-    return lines
+        body.append([str(r["n"]), str(r["N"]), fmt(p["total_s"])] + [
+            f"{100 * (ph[k]['share'] or 0):.0f} %" for k in (
+                "linearize", "backward_pass", "forward_pass", "initial_rollout", "linalg_solve",
+                "quadratic_jacobian", "riccati_step")])
+    return ["", "### Where a FOM solve's time goes (cProfile, share of the solve)", ""] + \
+        _md_table(head, body)
 
 
 def report(rows, n_ref: int, N_ref: int, limit: float) -> tuple[str, dict]:
@@ -381,61 +464,38 @@ def report(rows, n_ref: int, N_ref: int, limit: float) -> tuple[str, dict]:
           f"Thesis: {THESIS}.", "",
           f"{len(rows)} points, {sum(r['jobs'] for r in rows)} jobs; threads per process "
           f"{threads}; 1-minute load average at the start of the jobs "
-          f"{min(loads, default=0):.1f} to {max(loads, default=0):.1f} (shared 2-core machine: "
-          "timings are noisy). Times are medians over the jobs of a point; a per-iteration time "
-          "is the median over the iterations of a solve. \"> t (timeout, k it)\": stopped at the "
-          "time limit after k iterations, a lower bound, not fitted."]
+          f"{min(loads, default=0):.1f} to {max(loads, default=0):.1f} on a shared machine. "
+          "Cells are \"wall / CPU\" seconds (CPU: the process's own CPU time, what one "
+          "thread would take on an idle core), medians over the jobs of a point; s/it is the "
+          "median over a solve's iterations. \"> t (timeout, k it)\": stopped at the time "
+          "limit after k iterations, a lower bound, never fitted."]
     numbers: dict = {"n_ref": n_ref, "N_ref": N_ref, "limit_s": limit}
-    for var, title, claim in (("n", f"mesh n (N = {N_ref}, B = 1)", "n^2.4"),
-                              ("N", f"horizon N (n = {n_ref}, B = 1, T = N dt fixed as run)",
-                               "N^1"),
-                              ("B", f"batch B (n = {n_ref}, N = {N_ref}; ROM paths)", "–")):
+    for var, title in (("n", f"mesh n (N = {N_ref}, B = 1)"),
+                       ("N", f"horizon N (n = {n_ref}, B = 1)"),
+                       ("B", f"batch B (n = {n_ref}, N = {N_ref}; ROM paths)")):
         pts = axis(rows, var, n_ref, N_ref)
         if len({r[var] for r in pts}) < 2:
             continue
-        names = [k for k in SERIES if "peak" not in k or var == "n"]
-        fits = fits_for(pts, var, names)
-        numbers[var] = {"fits": {k: {t: asdict(f) for t, f in v.items()} for k, v in fits.items()}}
+        fits = {clock: fits_for(pts, var, SERIES, clock) for clock in CLOCKS}
+        mem = fits_for(pts, var, MEMORY)
+        numbers[var] = {"fits": {c: {k: {t: asdict(f) for t, f in v.items()}
+                                     for k, v in by.items()} for c, by in fits.items()},
+                        "memory_fits": {k: asdict(v["all"]) for k, v in mem.items()}}
         md += ["", f"### Against the {title}", ""] + time_table(pts, var) + [""]
-        md += cost_table(pts, var) + ["", f"Fitted exponents (time ∝ {var}^p):", ""]
-        md += fit_table(fits, var, claim)
+        md += cost_table(pts, var) + ["", f"Fitted exponents p, time ∝ {var}^p (± standard "
+                                          "error):", ""]
+        md += fit_table(fits, var)
+        if mem:
+            md += ["", "Peak RSS ∝ " + "; ".join(f"{MEMORY[k]}: {var}^{v['all'].describe()}"
+                                                 for k, v in mem.items()) + "."]
         if var == "n":
-            be = break_even(pts, fits)
+            be = {clock: break_even(pts, fits[clock], clock) for clock in CLOCKS}
             big = largest_n(pts, fits, limit)
-            numbers["n"]["break_even"] = be
-            numbers["n"]["largest_n"] = big
+            numbers["n"].update(break_even=be, largest_n=big)
             md += ["", "### Break-even: FOM iLQR to convergence vs set-up + ROM iLQR", ""]
-            for kind, e in be.items():
-                sp = ", ".join(f"n={n}: {s:.3g}x" for n, s in zip(e["n"], e["speedup"],
-                                                                 strict=True))
-                md.append(f"- {LABELS[kind]}: speed-up of reduce-then-solve (FOM time / path "
-                          f"time) {sp or '–'}.")
-                if e["measured_crossings"]:
-                    md.append(f"  Measured crossing (log-log interpolation between points): "
-                              f"n ≈ {', '.join(f'{c:.0f}' for c in e['measured_crossings'])}.")
-                else:
-                    md.append("  No crossing between measured points.")
-                fc = e.get("fit_crossing")
-                if fc:
-                    iv = fc["interval"]
-                    md.append(f"  The fits cross at n ≈ {fc['x']:.3g}"
-                              + (f" (68 % interval {iv[0]:.3g} to {iv[1]:.3g})" if iv else "")
-                              + ("" if fc["inside"] else ", outside the measured range: an "
-                                 "extrapolation"))
-            md += ["", f"### Largest n within {limit:g} s (model assembly + path, to "
-                   "convergence)", ""]
-            for kind, e in big.items():
-                line = (f"- {LABELS[kind]} path: largest measured n that made it: "
-                        f"{fmt(e['largest_ok'])}; smallest that did not: "
-                        f"{fmt(e['smallest_not_ok'])}")
-                for n, info in sorted(e["not_ok"].items()):
-                    line += (f"; n={n}: {'/'.join(info['status'])} after "
-                             f"{fmt(info['wall_s'])} s, {fmt(info['iterations_done'])} it, "
-                             f"peak {fmt(info['peak_rss_gb'])} GB")
-                if "fitted_n_at_limit" in e:
-                    line += (f". The fit reaches {limit:g} s at n ≈ {e['fitted_n_at_limit']:.3g} "
-                             "(extrapolated)")
-                md.append(line + ".")
+            md += break_even_lines(be["wall"], "wall") + break_even_lines(be["cpu"], "CPU")
+            md += ["", f"### Largest n within {limit:g} s (model assembly + path, wall time, "
+                   "to convergence)", ""] + largest_lines(big, limit)
         md += profile_lines(pts)
     return "\n".join(md) + "\n", numbers
 
@@ -446,56 +506,62 @@ STYLE = {"fom_per_iteration": ("C0", "o", "--"), "fom_total": ("C0", "o", "-"),
          "bt_rom_per_iteration": ("C1", "v", "--"), "bt_rom_total": ("C1", "v", ":"),
          "lqgbt_rom_per_iteration": ("C2", "^", "--"), "lqgbt_rom_total": ("C2", "^", ":"),
          "bt_path": ("C1", "x", "-."), "lqgbt_path": ("C2", "x", "-."),
-         "fom_peak_rss": ("C0", "o", "-"), "bt_peak_rss": ("C1", "s", "-"),
-         "lqgbt_peak_rss": ("C2", "D", "-")}
+         "fom": ("C0", "o", "-"), "bt": ("C1", "s", "-"), "lqgbt": ("C2", "D", "-")}
+PLOTTED = ("fom_per_iteration", "fom_total", "bt_setup", "lqgbt_setup", "bt_rom_total",
+           "lqgbt_rom_total", "bt_path", "lqgbt_path")
+FITTED = ("fom_per_iteration", "fom_total", "bt_setup", "lqgbt_setup")
 
 
-def plot_axis(rows, x: str, title: str, thesis_slope: float | None = None):
-    """Times against x (log-log), with FOM lower bounds as open triangles; memory beside."""
+def plot_axis(rows, x: str, title: str, clock: str = "cpu", thesis_slope: float | None = None):
+    """Times against x (log-log) on ``clock``, FOM solves stopped at the limit as open
+    triangles (lower bounds); peak memory beside."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax, mx) = plt.subplots(1, 2, figsize=(12, 4.5), layout="constrained",
+    fig, (ax, mx) = plt.subplots(1, 2, figsize=(12, 4.8), layout="constrained",
                                  gridspec_kw={"width_ratios": [2, 1]})
-    for name in ("fom_per_iteration", "fom_total", "bt_setup", "lqgbt_setup", "bt_rom_total",
-                 "lqgbt_rom_total", "bt_path", "lqgbt_path"):
-        xs, ts = series(rows, x, name)
+    for name in PLOTTED:
+        xs, ts = series(rows, x, name, clock)
         if not xs:
             continue
         color, marker, ls = STYLE[name]
-        label = SERIES[name][3]
-        if len(set(xs)) >= 2 and name in ("fom_per_iteration", "fom_total", "bt_setup",
-                                          "lqgbt_setup"):
-            f = power_law_fit(xs, ts)
-            label += f" (∝ {x}^{f.exponent:.2f})"
+        label = SERIES[name].label
+        if len(set(xs)) >= 2 and name in FITTED:
+            label += f" (∝ {x}^{power_law_fit(xs, ts).exponent:.2f})"
         ax.plot(xs, ts, marker=marker, ls=ls, color=color, label=label)
-    stopped = [(r[x], r["fom"]["stopped_at_s"]) for r in rows
-               if r.get("fom") and not r["fom"]["complete"] and r["fom"]["stopped_at_s"]]
+    lower = "wall_s" if clock == "wall" else "cpu_s"
+    stopped = [(r[x], r["fom"][lower]) for r in rows
+               if r.get("fom") and not r["fom"]["complete"] and r["fom"].get(lower)]
     if stopped:
-        ax.plot(*zip(*stopped, strict=True), "^", mfc="none", color="C0", ms=9,
+        ax.plot(*zip(*stopped, strict=True), "^", mfc="none", color="C0", ms=10,
                 label="FOM iLQR stopped at the limit (lower bound)")
-    xs, ts = series(rows, x, "fom_per_iteration")
+    xs, ts = series(rows, x, "fom_per_iteration", clock)
     if thesis_slope and xs:
         ref = np.array([xs[0], xs[-1]], dtype=float)
-        ax.plot(ref, ts[-1] * (ref / xs[-1]) ** thesis_slope, color="gray", lw=1, ls=(0, (1, 3)),
-                label=f"thesis: ∝ {x}^{thesis_slope} (through the last FOM point)")
-    ax.set(xscale="log", yscale="log", xlabel=x, ylabel="wall time [s]", title=title)
+        ax.plot(ref, ts[-1] * (ref / xs[-1]) ** thesis_slope, color="gray", lw=1.5,
+                ls=(0, (1, 2)), label=f"thesis: ∝ {x}^{thesis_slope:g} (through the last FOM "
+                                      "per-iteration point)")
+    ax.set(xscale="log", yscale="log", xlabel=x, ylabel=f"{clock} time [s]", title=title)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
-    for name in ("fom_peak_rss", "bt_peak_rss", "lqgbt_peak_rss"):
-        xs, ms = series(rows, x, name)
+    for kind in MEMORY:
+        xs, ms = series(rows, x, kind)
         if xs:
-            color, marker, ls = STYLE[name]
-            mx.plot(xs, ms, marker=marker, ls=ls, color=color, label=SERIES[name][3])
+            color, marker, ls = STYLE[kind]
+            mx.plot(xs, ms, marker=marker, ls=ls, color=color, label=MEMORY[kind])
     mx.set(xscale="log", yscale="log", xlabel=x, ylabel="peak RSS [GB]", title="memory")
     mx.grid(True, which="both", alpha=0.3)
     mx.legend(fontsize=7)
     return fig
 
 
-def write(rows, out: Path, n_ref: int, N_ref: int, limit: float, tensorboard: bool = True):
+def write(rows, out: Path, n_ref: int, N_ref: int, limit: float, clock: str = "cpu",
+          tensorboard: bool = True):
+    """scaling.md, scaling_fits.json, the figures (PNG and TensorBoard) into ``out``."""
+    if clock not in CLOCKS:
+        raise ValueError(f"clock must be one of {sorted(CLOCKS)}, got {clock!r}")
     out.mkdir(parents=True, exist_ok=True)
     md, numbers = report(rows, n_ref, N_ref, limit)
     writer = None
@@ -503,9 +569,9 @@ def write(rows, out: Path, n_ref: int, N_ref: int, limit: float, tensorboard: bo
         from torch.utils.tensorboard import SummaryWriter
 
         writer = SummaryWriter(log_dir=str(out / "tb"))
-    figures = {}
     import matplotlib.pyplot as plt
 
+    figures = {}
     for var, name, title, slope in (
             ("n", "scaling_n", f"time against n (N = {N_ref})", 2.4),
             ("N", "scaling_N", f"time against N (n = {n_ref})", 1.0),
@@ -513,14 +579,16 @@ def write(rows, out: Path, n_ref: int, N_ref: int, limit: float, tensorboard: bo
         pts = axis(rows, var, n_ref, N_ref)
         if len({r[var] for r in pts}) < 2:
             continue
-        fig = plot_axis(pts, var, title, slope)
+        fig = plot_axis(pts, var, f"{title}, {clock} time", clock, slope)
         fig.savefig(out / f"{name}.png", dpi=120)
         figures[name] = str(out / f"{name}.png")
         if writer is not None:
             writer.add_figure(f"figures/{name}", fig, close=False)
-            for s in SERIES:
-                for xv, tv in zip(*series(pts, var, s), strict=True):
-                    writer.add_scalar(f"{name}/{s}", tv, int(xv))
+            for s in (*SERIES, *MEMORY):
+                for c in CLOCKS if s in SERIES else ("",):
+                    tag = f"{name}/{s}" + ("" if c in ("", "wall") else f"_{c}")
+                    for xv, tv in zip(*series(pts, var, s, c or "wall"), strict=True):
+                        writer.add_scalar(tag, tv, int(xv))
         plt.close(fig)
     if writer is not None:
         writer.close()
@@ -546,6 +614,8 @@ def main(argv=None) -> int:
     parser.add_argument("--N-ref", type=int, default=500)
     parser.add_argument("--limit", type=float, default=600.0,
                         help="time budget of a path for the 'largest n' verdict [s]")
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="cpu",
+                        help="the time the figures show (tables and fits give both)")
     parser.add_argument("--no-tensorboard", action="store_true")
     args = parser.parse_args(argv)
     rows = read_points(args.dirs)
@@ -553,7 +623,7 @@ def main(argv=None) -> int:
         print(f"no scaling results.json under {[str(d) for d in args.dirs]}", file=sys.stderr)
         return 1
     md, _ = write(rows, args.out or args.dirs[0], args.n_ref, args.N_ref, args.limit,
-                  not args.no_tensorboard)
+                  args.clock, not args.no_tensorboard)
     print(md)
     return 0
 
