@@ -165,15 +165,27 @@ def read_points(dirs) -> list[dict]:
     return rows
 
 
+# fields that describe a solve's end: medians over the runs that converged, where any did
+AT_CONVERGENCE = tuple(f"{stem}{suffix}" for stem in ("path", "solve")
+                       for suffix in CLOCKS.values()) + (
+    "fom_cost", "cost", "rom_cost", "iterations", "iterations_max")
+
+
 def aggregate(recs: list[dict]) -> dict:
-    """Medians of the numeric fields over the timing (non-profiled) records; the statuses;
-    the profile of a profiled one."""
+    """One point's path over its jobs: medians of the numeric fields over the timing (not
+    profiled) runs, the AT_CONVERGENCE ones over the runs that converged when any did;
+    ``complete`` (some run converged), ``complete_runs``, ``stopped`` (the runs that did not:
+    status, wall_s, cpu_s, iterations_done) and the profile of a profiled run."""
     timing = [r for r in recs if not r.get("profiled")]
+    done = [r for r in timing if r.get("complete")]
     out = {"runs": len(timing), "status": sorted({r["status"] for r in timing}),
-           "complete": bool(timing) and all(r.get("complete") for r in timing),
+           "complete": bool(done), "complete_runs": len(done),
+           "stopped": [{k: r.get(k) for k in ("status", "wall_s", "cpu_s", "iterations_done")}
+                       for r in timing if not r.get("complete")],
            "profile": next((r["profile"] for r in recs if r.get("profile")), None)}
     for key in NUMERIC:
-        vals = [float(r[key]) for r in timing if isinstance(r.get(key), (int, float))
+        pool = done if done and key in AT_CONVERGENCE else timing
+        vals = [float(r[key]) for r in pool if isinstance(r.get(key), (int, float))
                 and not isinstance(r.get(key), bool)]
         out[key] = statistics.median(vals) if vals else None
     return out
@@ -287,29 +299,56 @@ def break_even(rows, fits: dict, clock: str = "wall") -> dict:
 
 
 def largest_n(rows, fits: dict, limit: float) -> dict:
-    """Per path: the largest measured n that ran to convergence within ``limit`` wall seconds
-    (model assembly included), the smallest above it that did not (and why), and the n at
-    which the fitted to-convergence time reaches the limit (``fits`` by clock)."""
+    """Per path: the largest measured n at which every run converged within ``limit`` wall
+    seconds (model assembly included), the larger n where some or none did (and why), and the
+    n at which each clock's fitted time reaches the limit (``fitted_n_at_limit``)."""
     out = {}
-    for kind, fit_name in (("fom", "fom_total"), ("bt", "bt_path"), ("lqgbt", "lqgbt_path")):
+    for kind in KINDS:
         ok, not_ok = [], []
         for r in rows:
             rec = r.get(kind)
             if rec is None or rec["runs"] == 0:
                 continue
             total = (rec.get("build_s") or 0) + (rec.get("path_s") or 0)
-            (ok if rec["complete"] and total <= limit else not_ok).append((r["n"], rec))
-        best = max((n for n, _ in ok), default=None)
-        above = [(n, rec) for n, rec in not_ok if best is None or n > best]
-        entry = {"largest_ok": best, "smallest_not_ok": min((n for n, _ in above), default=None),
-                 "not_ok": {n: {"status": rec["status"], "wall_s": rec.get("wall_s"),
-                                "iterations_done": rec.get("iterations_done"),
-                                "peak_rss_gb": rec.get("peak_rss_gb")} for n, rec in above}}
+            made_it = rec["complete"] and not rec["stopped"] and total <= limit
+            (ok if made_it else not_ok).append((r["n"], rec, total))
+        best = max((n for n, _, _ in ok), default=None)
+        above = [(n, rec, t) for n, rec, t in not_ok if best is None or n > best]
+        entry = {"largest_ok": best, "smallest_not_ok": min((n for n, _, _ in above),
+                                                            default=None),
+                 "not_ok": {n: {"converged_runs": rec["complete_runs"], "runs": rec["runs"],
+                                "converged_total_s": t if rec["complete"] else None,
+                                "stopped": rec["stopped"], "peak_rss_gb": rec["peak_rss_gb"]}
+                            for n, rec, t in above}}
         for clock, by_clock in fits.items():
-            if fit_name in by_clock:
-                entry[f"fitted_n_at_limit_{clock}"] = by_clock[fit_name]["all"].solve_for(limit)
+            n_fit = fitted_n_at_limit(rows, by_clock, kind, limit, clock)
+            if n_fit is not None:
+                entry[f"fitted_n_at_limit_{clock}"] = n_fit
         out[kind] = entry
     return out
+
+
+def _asymptotic(entry: dict) -> PowerFit:
+    return entry.get("largest_3", entry["all"])
+
+
+def fitted_n_at_limit(rows, fits: dict, kind: str, limit: float, clock: str) -> float | None:
+    """The n at which a path's fitted time reaches ``limit`` (an extrapolation).
+
+    FOM: the fit of its time to convergence (over the 3 largest n when there are more).  A
+    ROM path: its set-up's fit (likewise) plus the median of the rest of the path (projection
+    + ROM iLQR, nearly independent of n); None when that rest alone exceeds the limit.
+    """
+    if kind == "fom":
+        return _asymptotic(fits["fom_total"]).solve_for(limit) if "fom_total" in fits else None
+    if f"{kind}_setup" not in fits:
+        return None
+    suffix = CLOCKS[clock]
+    rest = [r[kind]["path" + suffix] - r[kind]["setup" + suffix] for r in rows
+            if value(r, kind, "path" + suffix, True) and value(r, kind, "setup" + suffix)]
+    if not rest or statistics.median(rest) >= limit:
+        return None
+    return _asymptotic(fits[f"{kind}_setup"]).solve_for(limit - statistics.median(rest))
 
 
 # -- markdown -------------------------------------------------------------------------------
@@ -325,15 +364,25 @@ def fmt(v, digits: int = 3) -> str:
     return str(v)
 
 
+def _stopped(rec: dict) -> str:
+    parts = [f"{r['status']} at {fmt(r['wall_s'])} s, {fmt(r['iterations_done'])} it"
+             for r in rec["stopped"]]
+    return "; ".join(parts)
+
+
 def _pair(rec: dict | None, stem: str, complete: bool = False) -> str:
-    """"wall / CPU" of a field, or for a path stopped before convergence a lower bound."""
+    """"wall / CPU" of a field; for a to-convergence field (``complete``) of a path with runs
+    stopped before convergence, a lower bound or the count of runs that converged."""
     if rec is None:
         return "–"
-    if complete and not rec["complete"]:
-        done = rec.get("iterations_done")
-        return (f"> {fmt(rec.get('wall_s'))} / {fmt(rec.get('cpu_s'))} "
-                f"({'/'.join(rec['status'])}, {fmt(done)} it)")
-    return f"{fmt(rec.get(stem + '_s'))} / {fmt(rec.get(stem + '_cpu_s'))}"
+    cell = f"{fmt(rec.get(stem + '_s'))} / {fmt(rec.get(stem + '_cpu_s'))}"
+    if not complete or not rec["stopped"]:
+        return cell
+    if not rec["complete"]:
+        r = max(rec["stopped"], key=lambda r: r["wall_s"] or 0)
+        return (f"> {fmt(r['wall_s'])} / {fmt(r['cpu_s'])} ({r['status']}, "
+                f"{fmt(r['iterations_done'])} it)")
+    return f"{cell} ({rec['complete_runs']} of {rec['runs']} runs; {_stopped(rec)})"
 
 
 def _md_table(head: list[str], body: list[list[str]]) -> list[str]:
@@ -422,18 +471,20 @@ def break_even_lines(be: dict, clock: str) -> list[str]:
 def largest_lines(big: dict, limit: float) -> list[str]:
     lines = []
     for kind, e in big.items():
-        line = (f"- {LABELS[kind]} path: largest measured n that converged within {limit:g} s: "
-                f"{fmt(e['largest_ok'])}; smallest larger n that did not: "
-                f"{fmt(e['smallest_not_ok'])}")
+        line = (f"- {LABELS[kind]} path: largest measured n at which every run converged within "
+                f"{limit:g} s: {fmt(e['largest_ok'])}")
         for n, info in sorted(e["not_ok"].items()):
-            line += (f" (n = {n}: {'/'.join(info['status'])} after {fmt(info['wall_s'])} s, "
-                     f"{fmt(info['iterations_done'])} iterations done, peak "
-                     f"{fmt(info['peak_rss_gb'])} GB)")
+            what = [f"{info['converged_runs']} of {info['runs']} runs converged"]
+            if info["converged_total_s"] is not None:
+                what.append(f"in {fmt(info['converged_total_s'])} s")
+            what += [f"{s['status']} at {fmt(s['wall_s'])} s after {fmt(s['iterations_done'])} "
+                     "iterations" for s in info["stopped"]]
+            line += f"; n = {n}: {', '.join(what)} (peak {fmt(info['peak_rss_gb'])} GB)"
         fitted = [f"{e[k]:.3g} ({k.rsplit('_', 1)[-1]} fit)" for k in
                   ("fitted_n_at_limit_wall", "fitted_n_at_limit_cpu") if k in e]
         if fitted:
-            line += f". Fitted to-convergence time reaches {limit:g} s at n ≈ " + \
-                    ", ".join(fitted) + " (extrapolated)"
+            line += (f". The fitted time (FOM: to convergence; ROM paths: set-up fit + the rest)"
+                     f" reaches {limit:g} s at n ≈ " + ", ".join(fitted) + " (extrapolated)")
         lines.append(line + ".")
     return lines
 
@@ -532,8 +583,8 @@ def plot_axis(rows, x: str, title: str, clock: str = "cpu", thesis_slope: float 
             label += f" (∝ {x}^{power_law_fit(xs, ts).exponent:.2f})"
         ax.plot(xs, ts, marker=marker, ls=ls, color=color, label=label)
     lower = "wall_s" if clock == "wall" else "cpu_s"
-    stopped = [(r[x], r["fom"][lower]) for r in rows
-               if r.get("fom") and not r["fom"]["complete"] and r["fom"].get(lower)]
+    stopped = [(r[x], s[lower]) for r in rows if r.get("fom") for s in r["fom"]["stopped"]
+               if s.get(lower)]
     if stopped:
         ax.plot(*zip(*stopped, strict=True), "^", mfc="none", color="C0", ms=10,
                 label="FOM iLQR stopped at the limit (lower bound)")

@@ -113,6 +113,20 @@ def test_bracketed_crossings_interpolate_in_log_log():
     assert report.bracketed_crossings(x, [1, 2, 3], [10, 10, 10]) == []
 
 
+def test_aggregate_keeps_converged_and_stopped_runs_apart():
+    done = {"status": "ok", "complete": True, "path_s": 400.0, "per_iteration_s": 16.0,
+            "cost": 2.0, "wall_s": 410.0}
+    stopped = {"status": "timeout", "complete": False, "path_s": None, "per_iteration_s": 28.0,
+               "cost": None, "wall_s": 601.0, "iterations_done": 20}
+    agg = report.aggregate([done, stopped])
+    assert agg["complete"] and agg["complete_runs"] == 1 and agg["runs"] == 2
+    assert agg["path_s"] == 400.0 and agg["per_iteration_s"] == 22.0 and agg["cost"] == 2.0
+    assert agg["stopped"] == [{"status": "timeout", "wall_s": 601.0, "cpu_s": None,
+                               "iterations_done": 20}]
+    assert "1 of 2 runs" in report._pair(agg, "path", complete=True)
+    assert report._pair(report.aggregate([stopped]), "path", complete=True).startswith("> 601")
+
+
 def test_iteration_clock_and_batch_states():
     clock = IterationClock()
     for it in range(3):
