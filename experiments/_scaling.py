@@ -236,7 +236,9 @@ def measure_rom(cfg: DictConfig, snap: Snapshot, method: str) -> None:
                     per_iteration_s=median(per_it), per_iteration_cpu_s=median(per_it_cpu))
     iters = res.iterations.reshape(-1).double()
     snap.update(
-        initial_s=clock.initial_s, iteration_s=clock.iteration_s, iterations=int(iters[0]),
+        initial_s=clock.initial_s, iteration_s=clock.iteration_s,
+        iteration_cpu_s=clock.cpu_intervals[1:], cost_trace=clock.costs,
+        active_trace=clock.active, iterations=int(iters[0]),
         iterations_max=int(iters.max()), iterations_median=float(iters.median()),
         converged=bool(res.converged.reshape(-1)[0]),
         converged_fraction=float(res.converged.reshape(-1).double().mean()),

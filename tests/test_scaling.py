@@ -161,8 +161,11 @@ def test_tiny_sweep_results_report_and_tensorboard(tmp_path):
             assert rec["fom_cost"] > 0
         bt = res["paths"]["bt"]
         assert bt["setup_s"] > 0 and 0 < bt["rom_cost"] and bt["fom_eval_members"] == 1
-        fom_tb = read_scalars(path.parent / "tb", "fom/iteration_s")
-        assert len(fom_tb) == res["paths"]["fom"]["iterations"]
+        for kind, rec in res["paths"].items():
+            assert len(read_scalars(path.parent / "tb", f"{kind}/iteration_s")) == rec[
+                "iterations"]
+            assert read_scalars(path.parent / "tb", f"{kind}/cost") == pytest.approx(
+                rec["cost_trace"][1:], rel=1e-6)
         assert (path.parent / "time_to_cost.png").exists()
     proc = subprocess.run([sys.executable, str(REPO / "experiments" / "scaling_report.py"),
                            str(sweep), "--n-ref", "12", "--N-ref", "20"],
