@@ -263,16 +263,19 @@ def series(rows, x: str, name: str, clock: str = "wall") -> tuple[list[float], l
     return [a for a, _ in pts], [b for _, b in pts]
 
 
-def fits_for(rows, x: str, names, clock: str = "wall", tail: int = 3) -> dict:
-    """Fits of each series over all its points, and over its ``tail`` largest x."""
+def fits_for(rows, x: str, names, clock: str = "wall") -> dict:
+    """Fits of each series over all its points ("all"), its 3 largest x ("largest_3", with 4+
+    points) and its last two ("last_2": the local exponent, with 3+ points)."""
     out = {}
     for name in names:
         xs, ts = series(rows, x, name, clock)
         if len(set(xs)) < 2:
             continue
         entry = {"all": power_law_fit(xs, ts)}
-        if len(xs) > tail:
-            entry[f"largest_{tail}"] = power_law_fit(xs[-tail:], ts[-tail:])
+        if len(xs) > 3:
+            entry["largest_3"] = power_law_fit(xs[-3:], ts[-3:])
+        if len(xs) > 2:
+            entry["last_2"] = power_law_fit(xs[-2:], ts[-2:])
         out[name] = entry
     return out
 
@@ -434,7 +437,7 @@ def cost_table(rows, x: str) -> list[str]:
 def fit_table(fits: dict, var: str) -> list[str]:
     """fits: {"wall": {...}, "cpu": {...}} of one axis."""
     head = ["series", "p (wall), all points", "p (CPU), all points", "p (CPU), largest 3",
-            "thesis"]
+            "p (CPU), last 2", "thesis"]
     body = []
     for name in SERIES:
         if name not in fits["wall"] and name not in fits["cpu"]:
@@ -443,6 +446,9 @@ def fit_table(fits: dict, var: str) -> list[str]:
         for clock, part in (("wall", "all"), ("cpu", "all"), ("cpu", "largest_3")):
             f = fits[clock].get(name, {}).get(part)
             cells.append(f.describe() if f else "–")
+        local = fits["cpu"].get(name, {}).get("last_2")
+        cells.append(f"{local.exponent:.2f} ({local.x_min:g} to {local.x_max:g})" if local
+                     else "–")
         cells.append(CLAIMS.get(var, {}).get(name, ""))
         body.append(cells)
     return _md_table(head, body)
