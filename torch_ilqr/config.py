@@ -19,6 +19,7 @@ from torch_ilqr.config_beyond import (
     MPCConfig,
     RobustnessConfig,
 )
+from torch_ilqr.config_scaling import ScalingConfig
 
 
 @dataclass
@@ -117,6 +118,7 @@ class ExperimentConfig:
     dtype: str = "float64"
     device: str = "cpu"
     threads: int = 0             # torch.set_num_threads when > 0
+    scaling: ScalingConfig | None = None  # only the scaling app's (torch_ilqr.config_scaling)
 
 
 # the system group's options differ in type, so each carries its own schema
