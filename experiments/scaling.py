@@ -30,9 +30,6 @@ from _common import Outputs, log, main
 from _scaling import run_path
 from omegaconf import DictConfig, OmegaConf
 
-CAVEAT = ("provisional: the solver's per-step overhead is being optimized in parallel; "
-          "rerun the sweeps on the final solver")
-
 
 def rom_methods(cfg: DictConfig) -> list[str]:
     return [] if cfg.rom.method == "none" else methods_of(cfg)
@@ -81,7 +78,7 @@ def environment(cfg: DictConfig) -> dict:
     return {"load_average": os.getloadavg(), "threads": int(cfg.threads),
             "cpu_count": os.cpu_count(), "mem_total_gb": meminfo.get("MemTotal"),
             "mem_available_gb": meminfo.get("MemAvailable"), "torch": torch.__version__,
-            "python": platform.python_version(), "caveat": CAVEAT}
+            "python": platform.python_version()}
 
 
 def finish_record(kind: str, rec: dict) -> dict:
@@ -137,7 +134,7 @@ def run(cfg, out_dir):
              "B": int(pcfg.scaling.batch), "r": int(pcfg.rom.order), "dt": float(pcfg.system.dt),
              "final_time": pcfg.scaling.final_time, "threads": int(pcfg.threads)}
     env = environment(cfg)
-    log.info("point %s, load %s, threads %d (%s)", point, env["load_average"], cfg.threads, CAVEAT)
+    log.info("point %s, load %s, threads %d", point, env["load_average"], cfg.threads)
     paths = {}
     for kind in kinds:
         rec = finish_record(kind, run_path(kind, pcfg, out.dir))

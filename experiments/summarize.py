@@ -41,6 +41,11 @@ def read_jobs(sweep_dir: Path) -> list[dict]:
         overrides_file = job / ".hydra" / "overrides.yaml"
         overrides = yaml.safe_load(overrides_file.read_text()) if overrides_file.exists() else []
         row = {"job": str(job.relative_to(sweep_dir))}
+        # the composed config first (a group choice such as rom=bt sets rom.method), then the
+        # overrides as typed, then the job's measurements
+        config_file = job / ".hydra" / "config.yaml"
+        if config_file.exists():
+            row.update(flatten(yaml.safe_load(config_file.read_text()) or {}))
         for item in overrides or []:
             key, _, value = item.partition("=")
             row[key.lstrip("+~")] = yaml.safe_load(value)

@@ -175,7 +175,8 @@ def test_tiny_sweep_results_report_and_tensorboard(tmp_path):
     assert "Fitted exponents" in md and "| 16 |" in md and "Break-even" in md
     assert (sweep / "scaling_n.png").exists()
     fits = json.loads((sweep / "scaling_fits.json").read_text())
-    assert "fom_per_iteration" in fits["n"]["fits"]
+    assert {"wall", "cpu"} <= set(fits["n"]["fits"])
+    assert "fom_per_iteration" in fits["n"]["fits"]["wall"]
     assert len(read_scalars(sweep / "tb", "scaling_n/fom_per_iteration")) == 2
     summary = subprocess.run([sys.executable, str(REPO / "experiments" / "summarize.py"),
                               str(sweep), "--x", "system.n", "--group", "rom.method",
