@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import torch
 from _burgers import methods_of, projection
 from _common import Outputs, build_problem, log, make_solver, setup, solve, timed
+from _report import METHOD_NAMES
 from omegaconf import DictConfig
 from torch import Tensor
 
@@ -25,7 +26,7 @@ from torch_ilqr.systems import ControlSystem
 
 CONTROLLERS = ("open_loop", "feedback", "mpc")
 LABELS = {"open_loop": "open loop (thesis)", "feedback": "ROM-gain feedback", "mpc": "MPC"}
-NAMES = {"bt": "BT", "lqgbt": "LQG-BT"}
+NAMES = METHOD_NAMES
 
 
 def start(cfg: DictConfig, out_dir) -> tuple[Outputs, ti.problems.Problem, list[str]]:

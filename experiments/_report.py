@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+METHOD_NAMES = {"bt": "BT", "lqgbt": "LQG-BT"}
 # Section 4.3.3 (r = 5, tol 3e-5) and the qualitative claims of 4.3.1-4.3.3.
 THESIS = {
     "bt": {"rom_cost": 77.3, "fom_cost": 165.7, "iterations": 168},
@@ -61,7 +62,7 @@ def claims(results: dict) -> list[tuple[str, str, str, bool]]:
             continue
         ups = {m: _increases(res[m]["cost_history"]) for m in ("bt", "lqgbt")}
         rows.append((f"ROM cost decreases every iteration (Fig. 4.7), {name}", "yes",
-                     "increases: " + ", ".join(f"{m.upper()} {u}" for m, u in ups.items()),
+                     "increases: " + ", ".join(f"{METHOD_NAMES[m]} {u}" for m, u in ups.items()),
                      all(u == "none" for u in ups.values())))
         lq_wins = res["lqgbt"]["fom_cost"] < res["bt"]["fom_cost"]
         rows.append((f"LQG-BT beats BT on the FOM cost, {name}", "130.9 < 165.7",
@@ -99,7 +100,7 @@ def reproduction_table(results: dict) -> str:
     cl, ab = results["closed_loop"], results.get("thesis_linearization")
     lines = ["| quantity (r = 5) | thesis | ours: consistent linearization | "
              "ours: thesis linearization (ablation) |", "|---|---|---|---|"]
-    for m, label in (("bt", "BT"), ("lqgbt", "LQG-BT")):
+    for m, label in METHOD_NAMES.items():
         for key, what in (("rom_cost", "ROM cost J(x_r, u_r)"), ("fom_cost", "FOM cost J(x, u_r)"),
                           ("iterations", "iLQR iterations")):
             ours = _fmt(cl[m][key])
@@ -117,7 +118,7 @@ def reproduction_table(results: dict) -> str:
     orders = sorted(int(r) for r in errors["bt"])
     lines += ["", "| open-loop error ‖y−y_r‖/‖y‖, order | " + " | ".join(map(str, orders)) + " |",
               "|---" * (len(orders) + 1) + "|"]
-    for m in ("bt", "lqgbt"):
-        lines.append(f"| {m.upper()} | " + " | ".join(f"{errors[m][str(r)]:.2g}" for r in orders)
+    for m, label in METHOD_NAMES.items():
+        lines.append(f"| {label} | " + " | ".join(f"{errors[m][str(r)]:.2g}" for r in orders)
                      + " |")
     return "\n".join(lines) + "\n"
