@@ -7,6 +7,7 @@ import math
 
 import torch
 from _common import Outputs, log, make_solver, solve, timed
+from _report import METHOD_NAMES
 from omegaconf import DictConfig
 
 import torch_ilqr as ti
@@ -88,14 +89,14 @@ def open_loop(cfg: DictConfig, out: Outputs, problem) -> dict:
     times = {"reduction_s": red_times, "rom_batch_rollout_s": rom_time}
     xi = problem.system.nodes
     out.figure(plotting.plot_errors_by_order(
-        {m.upper(): {int(k): v for k, v in e.items()} for m, e in errors.items()},
+        {METHOD_NAMES[m]: {int(k): v for k, v in e.items()} for m, e in errors.items()},
         title="Open loop: ||y − y_r|| / ||y|| (Fig. 4.4)"), "fig4_4_open_loop_errors")
     out.figure(plotting.plot_space_time(problem.times, xi, X, title="FOM, u_i = 0.1 sin(i t) "
                                         "(Fig. 4.5)"), "fig4_5_fom_open_loop")
     for method, Z in lifted.items():
-        out.figure(plotting.plot_space_time(
-            problem.times, xi, Z, title=f"{method.upper()} ROM r = {cfg.open_loop.figure_order}, "
-            "lifted (Fig. 4.6)"), f"fig4_6_{method}_rom_open_loop")
+        title = f"{METHOD_NAMES[method]} ROM r = {cfg.open_loop.figure_order}, lifted (Fig. 4.6)"
+        out.figure(plotting.plot_space_time(problem.times, xi, Z, title=title),
+                   f"fig4_6_{method}_rom_open_loop")
     for method, e in errors.items():
         for r, v in e.items():
             out.scalar(f"open_loop/{method}_error", v, int(r))
@@ -145,10 +146,10 @@ def closed_loop(cfg: DictConfig, out: Outputs, problem, tag: str = "closed_loop"
                            "reduction_time_s": red_times[method],
                            "cost_history": res.cost_history[: main["iterations"] + 1, k],
                            "by_order": by_order}
-        histories[method.upper()] = res.cost_history[: main["iterations"] + 1, k]
-        fom_costs[method.upper()] = main["fom_cost"]
-        y_norms[method.upper()] = problem.system.output(X_fom[k]).norm(dim=-1)
-        u_norms[method.upper()] = res.U[k].norm(dim=-1)
+        histories[METHOD_NAMES[method]] = res.cost_history[: main["iterations"] + 1, k]
+        fom_costs[METHOD_NAMES[method]] = main["fom_cost"]
+        y_norms[METHOD_NAMES[method]] = problem.system.output(X_fom[k]).norm(dim=-1)
+        u_norms[METHOD_NAMES[method]] = res.U[k].norm(dim=-1)
         out.scalar(f"{tag}/{method}/fom_cost", main["fom_cost"], main["iterations"])
         log.info("%s r=%d: ROM cost %.4g, FOM cost %.4g, %d iterations (%s)", method,
                  cfg.rom.order, main["rom_cost"], main["fom_cost"], main["iterations"],
