@@ -81,11 +81,12 @@ def test_lqr_bad_input(kwargs, match):
         ti.lqr(**args)
 
 
+@pytest.mark.parametrize("m", [1, 2])  # m = 1 takes the scalar division path
 @pytest.mark.parametrize("with_mu", [False, True])
-def test_augmented_step_equals_the_thesis_form(with_mu):
+def test_augmented_step_equals_the_thesis_form(with_mu, m):
     """One step in homogeneous coordinates == eqs. (2.16)-(2.18) written out (riccati_step)."""
     g = torch.Generator().manual_seed(7)
-    Bn, n, m = 4, 3, 2
+    Bn, n = 4, 3
     L = torch.randn(Bn, n, n, generator=g)
     S = L @ L.mT
     s = torch.randn(Bn, n, generator=g)
@@ -103,3 +104,15 @@ def test_augmented_step_equals_the_thesis_form(with_mu):
     for got, want in ((aug.S[:, 1:, 1:], ref.S), (aug.S[:, 1:, 0], ref.s), (aug.G[..., 1:], ref.K),
                       (aug.G[..., 0], ref.k), (d1, ref.d1), (d2, ref.d2)):
         torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_augmented_step_flags_indefinite_quu(m):
+    """Q_uu = R + BᵀSB not positive definite (R < 0, S = 0): ok is False, in both solve paths."""
+    n, Bn = 2, 3
+    St = torch.zeros(Bn, n + 1, n + 1)
+    F = augment(torch.eye(n).expand(Bn, n, n), torch.ones(Bn, n, m))
+    R = -torch.eye(m) * torch.tensor([1.0, -1.0, 2.0])[:, None, None]  # member 1 is PD
+    L = stage_matrices(stage_cost_matrix(torch.eye(n), R), torch.ones(Bn, n + m))
+    aug = augmented_riccati_step(St, F, L)
+    assert aug.ok.tolist() == [False, True, False]

@@ -102,6 +102,17 @@ def stage_matrices(L: Tensor, g: Tensor) -> Tensor:
     return out
 
 
+def _solve_positive_definite(M: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:
+    """M⁻¹ rhs and whether M is positive definite.  M (..., m, m), rhs (..., m, k).
+
+    m = 1 is a division (a batched Cholesky factor-and-solve costs ~100× more for scalars).
+    """
+    if M.shape[-1] == 1:
+        return rhs / M, M[..., 0, 0] > 0
+    chol, info = torch.linalg.cholesky_ex(M)
+    return torch.cholesky_solve(rhs, chol), info == 0
+
+
 @dataclass(frozen=True)
 class AugmentedStep:
     S: Tensor   # (..., 1+n, 1+n) [[c, sᵀ], [s, S]] at step k
@@ -125,13 +136,13 @@ def augmented_riccati_step(S: Tensor, F: Tensor, L: Tensor, mu: Tensor | None = 
     Quu = H[..., n1:, n1:]
     rhs = H[..., n1:, :n1]  # [Q_u | Q_ux]
     Quu_reg = Quu if mu is None else levenberg_marquardt_shift(Quu, mu)
-    chol, info = torch.linalg.cholesky_ex(Quu_reg)
-    G = -torch.cholesky_solve(rhs, chol)
+    G, ok = _solve_positive_definite(Quu_reg, rhs)
+    G = -G
     if mu is None:  # exact minimizer: K̃ᵀ Q_uu K̃ = −K̃ᵀ H_ux̃
         S_new = H[..., :n1, :n1] + rhs.mT @ G
     else:  # consistent with the shifted gains (Tassa, Erez & Todorov 2012, eq. 11)
         S_new = H[..., :n1, :n1] + G.mT @ (Quu @ G + rhs) + rhs.mT @ G
-    return AugmentedStep(0.5 * (S_new + S_new.mT), G, rhs[..., 0], info == 0)
+    return AugmentedStep(0.5 * (S_new + S_new.mT), G, rhs[..., 0], ok)
 
 
 @dataclass(frozen=True)

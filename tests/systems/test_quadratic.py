@@ -11,6 +11,8 @@ from torch_ilqr.systems.quadratic import (
     DenseQuadraticTerm,
     QuadraticSystem,
     ReducedQuadraticSystem,
+    SparseQuadraticTerm,
+    as_quadratic_term,
 )
 
 N, M, P, R = 5, 2, 3, 3
@@ -222,3 +224,42 @@ def test_bad_call_shapes(system, x, u, message):
         system(torch.zeros(x, dtype=F64), torch.zeros(u, dtype=F64))
     with pytest.raises(ValueError, match=message):
         system.jacobians(torch.zeros(x, dtype=F64), torch.zeros(u, dtype=F64))
+
+
+def _sparse_G3(n: int, nnz: int, seed: int = 11) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    G3 = torch.zeros(n, n, n, dtype=F64)
+    flat = torch.randperm(n**3, generator=g)[:nnz]
+    G3.view(-1)[flat] = torch.randn(nnz, dtype=F64, generator=g)
+    return G3
+
+
+def test_sparse_term_equals_dense_term():
+    n, r = 20, 4
+    G3 = _sparse_G3(n, 150)
+    dense, sparse = DenseQuadraticTerm(G3), SparseQuadraticTerm.from_dense(G3)
+    assert sparse.values.numel() == 150
+    x = _randn(3, 2, n, seed=12)  # two leading dims
+    torch.testing.assert_close(sparse(x), dense(x), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(sparse.jacobian(x), dense.jacobian(x), rtol=1e-12, atol=1e-12)
+    V, W = _randn(n, r, seed=13), _randn(n, r, seed=14)
+    torch.testing.assert_close(sparse.project(V, W), dense.project(V, W), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(sparse.dense(), G3, rtol=0, atol=0)
+
+
+def test_sparse_storage_is_chosen_by_density():
+    n = 20
+    assert isinstance(as_quadratic_term(_sparse_G3(n, 400), n), SparseQuadraticTerm)  # 5 %
+    assert isinstance(as_quadratic_term(_sparse_G3(n, 401), n), DenseQuadraticTerm)
+    small = _sparse_G3(5, 3)  # n < 16: dense however sparse
+    assert isinstance(as_quadratic_term(small, 5), DenseQuadraticTerm)
+    sys_ = QuadraticSystem(torch.eye(n, dtype=F64), _sparse_G3(n, 40), torch.ones(n, 1, dtype=F64))
+    x, u = _randn(4, n, seed=15), _randn(4, 1, seed=16)
+    fx, _ = sys_.jacobians(x, u)
+    fx_ref, _ = autograd_jacobians(sys_, x, u)
+    torch.testing.assert_close(fx, fx_ref, rtol=1e-12, atol=1e-12)
+
+
+def test_sparse_term_bad_shapes():
+    with pytest.raises(ValueError, match="indices must be"):
+        SparseQuadraticTerm(torch.zeros(2, 4, dtype=torch.long), torch.zeros(4), 3)

@@ -9,6 +9,7 @@ from torch_ilqr.systems.quadratic import (
     QuadraticSystem,
     QuadraticTerm,
     ReducedQuadraticSystem,
+    SparseQuadraticTerm,
 )
 from torch_ilqr.systems.stacked import StackedQuadraticSystem
 from torch_ilqr.systems.toys import LinearStateQuadraticControl, QuadraticStateLinearControl
@@ -24,6 +25,7 @@ __all__ = [
     "QuadraticStateLinearControl",
     "QuadraticSystem",
     "QuadraticTerm",
+    "SparseQuadraticTerm",
     "StackedQuadraticSystem",
     "ReducedQuadraticSystem",
     "TwoLinkArm",

@@ -4,8 +4,9 @@ Shapes: n state, m control, p output, r reduced order; x (..., n), u (..., m).
 Kronecker convention of the thesis: x ⊗ x = [x¹x; ...; xⁿx], so the (n, n²) matrix G and the
 (n, n, n) tensor G3 = G.reshape(n, n, n) satisfy (G (x ⊗ x))_i = Σ_jk G3[i, j, k] x_j x_k.
 
-The quadratic term is a ``QuadraticTerm`` module: a dense (n, n, n) tensor, or a structured
-operator (``PeriodicStencilTerm``, used by Burgers).  No code path here forms the (n, n²)
+The quadratic term is a ``QuadraticTerm`` module: a dense (n, n, n) tensor, its nonzeros
+(``SparseQuadraticTerm``, chosen automatically when at most 5 % of G3 is nonzero), or a
+structured operator (``PeriodicStencilTerm``, used by Burgers).  No code path here forms the (n, n²)
 Kronecker matrix or V ⊗ V; ``kron_matrix()`` exists only as an export for tests.
 """
 
@@ -83,6 +84,60 @@ class DenseQuadraticTerm(QuadraticTerm):
         return self.G3
 
 
+class SparseQuadraticTerm(QuadraticTerm):
+    """q(x)_i = Σ_l v_l x_{j_l} x_{k_l} over the nonzeros (i_l, j_l, k_l, v_l) of G3.
+
+    ``indices`` (3, nnz) long, ``values`` (nnz,).  Forward and Jacobian cost O(nnz) per sample
+    instead of O(n³) (a finite-difference Burgers G has 2n nonzeros of n³); ``from_dense``
+    builds it from G3, ``as_quadratic_term`` does so automatically for sparse enough G.
+    """
+
+    def __init__(self, indices: Tensor, values: Tensor, state_dim: int):
+        super().__init__(state_dim)
+        if indices.ndim != 2 or indices.shape[0] != 3 or values.shape != indices.shape[1:]:
+            raise ValueError(f"indices must be (3, nnz) and values (nnz,), got "
+                             f"{tuple(indices.shape)} and {tuple(values.shape)}")
+        n = self.state_dim
+        self.register_buffer("indices", indices.long())
+        self.register_buffer("values", values)
+        i, j, k = self.indices
+        # the Jacobian's nonzeros: d q_i / d x_j = v x_k and d q_i / d x_k = v x_j
+        self.register_buffer("_jac_index", torch.cat([i * n + j, i * n + k]))
+        self.register_buffer("_jac_source", torch.cat([k, j]))
+
+    @classmethod
+    def from_dense(cls, G3: Tensor) -> SparseQuadraticTerm:
+        idx = G3.nonzero().mT
+        return cls(idx, G3[tuple(idx)], G3.shape[0])
+
+    def forward(self, x: Tensor) -> Tensor:
+        i, j, k = self.indices
+        prod = self.values * x.index_select(-1, j) * x.index_select(-1, k)
+        return x.new_zeros(x.shape).index_add_(-1, i, prod)
+
+    def jacobian(self, x: Tensor) -> Tensor:
+        n = self.state_dim
+        vals = self.values.repeat(2) * x.index_select(-1, self._jac_source)
+        J = x.new_zeros(*x.shape[:-1], n * n).index_add_(-1, self._jac_index, vals)
+        return J.reshape(*x.shape[:-1], n, n)
+
+    def project(self, V: Tensor, W: Tensor) -> Tensor:
+        i, j, k = self.indices
+        return torch.einsum("la,l,lb,lc->abc", W[i], self.values, V[j], V[k])
+
+    def dense(self) -> Tensor:
+        n = self.state_dim
+        G3 = self.values.new_zeros(n, n, n)
+        return G3.index_put_(tuple(self.indices), self.values, accumulate=True)
+
+    def extra_repr(self) -> str:
+        return f"state_dim={self.state_dim}, nnz={self.values.numel()}"
+
+
+# a dense G3 with at most this fraction of nonzeros (and n >= SPARSE_MIN_STATES) is stored sparse
+SPARSE_MAX_DENSITY = 0.05
+SPARSE_MIN_STATES = 16
+
 _SHIFTS = (-1, 0, 1)
 
 
@@ -158,6 +213,8 @@ def as_quadratic_term(G, n: int, *, dtype=None, device=None) -> QuadraticTerm:
     else:
         check_shape(t, "G", (n, n, n))
     check_finite(t, "G")
+    if n >= SPARSE_MIN_STATES and int(t.count_nonzero()) <= SPARSE_MAX_DENSITY * t.numel():
+        return SparseQuadraticTerm.from_dense(t)
     return DenseQuadraticTerm(t)
 
 
