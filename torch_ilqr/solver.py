@@ -86,6 +86,8 @@ def backward_pass(
 
 
 def _backward(F: _Jacobians, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tensor | None):
+    if mu is not None and not bool(mu.any()):
+        mu = None  # the unshifted step is the same step, with half the work
     Bn, N, m = U.shape
     n = X.shape[-1]
     qx, ru, sN = cost.gradients(X, U)
