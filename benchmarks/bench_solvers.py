@@ -39,6 +39,8 @@ J0_TOLERANCE = 1e-10
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--device", default="cpu", help="torch_ilqr's device (cpu, cuda)")
+    p.add_argument("--memory-budget", type=float, default=None, metavar="GIB",
+                   help="torch_ilqr's ILQR(memory_budget=...) in GiB: chunked batch solves")
     p.add_argument("--problems", nargs="+", choices=sorted(problems.PROBLEMS))
     p.add_argument("--batches", nargs="+", type=int,
                    help="batch sizes for every chosen problem (default: the issue's cases)")
@@ -215,7 +217,7 @@ def run_all(args, runner: Runner) -> list[dict]:
                 continue
             spec = {"solver": solver, "problem": name, "batch": batch, "quick": args.quick,
                     "repeats": args.repeats, "long_seconds": args.long_seconds,
-                    "device": args.device,
+                    "device": args.device, "memory_budget_gib": args.memory_budget,
                     "profile": args.profile and solver.startswith("torch_ilqr")}
             rows.append(make_row(problem, name, batch, solver, runner.run(spec)))
             print(f"done: {name} batch {batch} {solver}: {rows[-1]['notes']}", file=sys.stderr,

@@ -88,6 +88,8 @@ def run_case(spec: dict) -> dict:
     x0 = problem.initial_states(spec["batch"])
     if spec["solver"].startswith("torch_ilqr"):
         options["device"] = spec.get("device", "cpu")
+        if spec.get("memory_budget_gib") is not None:
+            options["memory_budget"] = spec["memory_budget_gib"] * 2**30
     runner = module.make(problem, x0, options)
     _set_torch_threads(spec.get("threads"))
     runner.solve(max_iter=2)  # warm-up: first-call and allocator costs, excluded

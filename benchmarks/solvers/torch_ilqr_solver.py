@@ -4,7 +4,7 @@ Dynamics: ``ti.discretize(system, dt, "euler")`` of ``InvertedPendulum`` or
 ``QuadraticSystem(A, G (n, n, n) dense, B)``, both with analytic Jacobians; cost
 ``QuadraticCost(Q, R, Qf)`` with the problem's matrices as they are (same convention).
 Options: tol (relative cost change, default 1e-10), max_iter (1000), line_search,
-device ("cpu"/"cuda").
+device ("cpu"/"cuda"), memory_budget (bytes; chunked solves).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def build(problem: Problem, device: str = "cpu"):
 
 class TorchILQR(Runner):
     def __init__(self, problem: Problem, x0: np.ndarray, *, line_search: bool, tol: float = 1e-10,
-                 max_iter: int = 1000, device: str = "cpu"):
+                 max_iter: int = 1000, device: str = "cpu", memory_budget: float | None = None):
         import torch
 
         import torch_ilqr as ti
@@ -57,10 +57,14 @@ class TorchILQR(Runner):
         self.U0 = torch.zeros(x0.shape[0], problem.horizon, problem.control_dim,
                               dtype=torch.float64, device=device)
         self.line_search, self.tol, self.max_iter = line_search, tol, max_iter
+        self.memory_budget = memory_budget
 
     def settings(self) -> str:
         return (f"ILQR(tol={self.tol:g} rel. cost change, max_iter={self.max_iter}, "
-                f"line_search={self.line_search}), analytic Jacobians, {self.device}")
+                f"line_search={self.line_search}"
+                + ("" if self.memory_budget is None
+                   else f", memory_budget={self.memory_budget / 2**30:g} GiB")
+                + f"), analytic Jacobians, {self.device}")
 
     def solve(self, max_iter: int | None = None) -> Outcome:
         torch = self.torch
@@ -68,7 +72,8 @@ class TorchILQR(Runner):
         if cuda:
             torch.cuda.reset_peak_memory_stats()
         solver = self.ti.ILQR(self.dyn, self.cost, tol=self.tol,
-                              max_iter=max_iter or self.max_iter, line_search=self.line_search)
+                              max_iter=max_iter or self.max_iter, line_search=self.line_search,
+                              memory_budget=self.memory_budget)
         res = solver.solve(self.x0, self.U0)
         if cuda:
             torch.cuda.synchronize()
