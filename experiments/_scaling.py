@@ -33,10 +33,10 @@ KINDS = ("fom", "bt", "lqgbt")
 # the functions whose cumulative time splits a profiled FOM solve into its phases
 PROFILED = {
     "linearize": ("dynamics.py", "linearize"),
-    "backward_pass": ("solver.py", "backward_pass"),
-    "forward_pass": ("solver.py", "forward_pass"),
+    "backward_pass": ("solver.py", "_backward"),
+    "forward_pass": ("solver.py", "_forward"),
     "initial_rollout": ("dynamics.py", "rollout"),
-    "riccati_step": ("lqr.py", "riccati_step"),
+    "riccati_step": ("lqr.py", "augmented_riccati_step"),
     "implicit_step": ("dynamics.py", "_implicit_step"),
     "quadratic_jacobian": ("quadratic.py", "jacobian"),
     "linalg_solve": ("~", "<built-in method torch._C._linalg.linalg_solve>"),
