@@ -1,6 +1,6 @@
-# Shared by every app: the schema, the default group options, and where runs are written.
+# Shared by every app: the default group options and where runs are written. Each app's config
+# names its own schema first (torch_ilqr.experiment.config.APP_SCHEMAS).
 defaults:
-  - experiment_schema
   - system: pendulum
   - solver: thesis
   - rom: none
@@ -9,7 +9,6 @@ defaults:
 
 seed: 0
 dtype: float64
-device: cpu
 threads: 0
 
 hydra:

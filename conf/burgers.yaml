@@ -1,6 +1,7 @@
 # The main job: every Burgers result of Sec. 4.3 (HSVs, open loop, closed loop, FOM baseline,
 # and the thesis-linearization ablation) plus the reproduction table.
 defaults:
+  - thesis_burgers_schema
   - base
   - _self_
   - experiment: null

@@ -1,6 +1,7 @@
 # Figs. 4.7-4.9 and the cost table: iLQR on the r = 5 BT and LQG-BT ROMs, applied to the FOM,
 # with iLQR on the FOM itself as the baseline.
 defaults:
+  - thesis_burgers_schema
   - base
   - _self_
   - experiment: null

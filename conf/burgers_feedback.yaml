@@ -2,6 +2,7 @@
 # loop (the thesis), ROM-gain feedback and MPC, against iLQR on the FOM; the open-loop/feedback
 # sweep over orders 1, 3, ..., 25.
 defaults:
+  - feedback_schema
   - base
   - _self_
   - experiment: null

@@ -1,5 +1,6 @@
 # Figs. 4.4-4.6: FOM vs ROMs of orders 1, 3, ..., 25 under u_i(t) = 0.1 sin(i t).
 defaults:
+  - thesis_burgers_schema
   - base
   - _self_
   - experiment: null

@@ -1,6 +1,7 @@
 # Beyond the thesis: the r = 5 ROM controllers on the full model under initial-state
 # perturbations, actuator noise and a different FOM viscosity; open loop, feedback and MPC.
 defaults:
+  - robustness_schema
   - base
   - _self_
   - experiment: null

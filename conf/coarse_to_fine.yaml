@@ -1,6 +1,7 @@
 # Beyond the thesis: coarse-to-fine time grids (Sec. 2.4.2) on eq. (2.26) with a bilinear
 # coupling, on the pendulum, and for the Burgers ROM and FOM solves.
 defaults:
+  - coarse_to_fine_schema
   - base
   - _self_
   - experiment: null

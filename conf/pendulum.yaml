@@ -1,5 +1,6 @@
 # Fig. 4.1: iLQR swings the pendulum up (python experiments/pendulum.py).
 defaults:
+  - low_dimensional_schema
   - base
   - _self_
   - experiment: null

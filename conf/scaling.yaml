@@ -2,6 +2,7 @@
 # one point per job: python experiments/scaling.py [-m experiment=scaling_n|scaling_N|...]
 # The thesis's Burgers setup (Sec. 4.3) at n = 101, N = 500; one BLAS thread per process.
 defaults:
+  - scaling_schema
   - base
   - _self_
   - experiment: null

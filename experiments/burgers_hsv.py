@@ -3,17 +3,16 @@
 python experiments/burgers_hsv.py
 """
 
-from _burgers import hankel_values
-from _common import Outputs, build_problem, main, setup
+import hydra
+
+from torch_ilqr.experiment.app import run_job
+from torch_ilqr.experiment.burgers import run_hsv
 
 
-def run(cfg, out_dir):
-    dtype = setup(cfg)
-    out = Outputs(cfg, out_dir)
-    results = hankel_values(cfg, out, build_problem(cfg.system, dtype))
-    out.finish(results, {"bt_sigma2_over_sigma1": float(results["bt"]["normalized"][1])})
-    return results
+@hydra.main(version_base="1.3", config_path="../conf", config_name="burgers_hsv")
+def main(cfg) -> None:
+    run_job(cfg, run_hsv)
 
 
 if __name__ == "__main__":
-    main("burgers_hsv", run)
+    main()

@@ -1,13 +1,18 @@
-"""Fig. 4.1: iLQR swings the inverted pendulum up.  python experiments/pendulum.py"""
+"""Fig. 4.1: iLQR swings the inverted pendulum up.
 
-from _common import main
-from _lowdim import run_low_dimensional
+python experiments/pendulum.py
+"""
+
+import hydra
+
+from torch_ilqr.experiment.app import run_job
+from torch_ilqr.experiment.lowdim import run_pendulum
 
 
-def run(cfg, out_dir):
-    return run_low_dimensional(cfg, out_dir, "fig4_1_pendulum",
-                               "Inverted pendulum: angle x1 and torque u (Fig. 4.1)")
+@hydra.main(version_base="1.3", config_path="../conf", config_name="pendulum")
+def main(cfg) -> None:
+    run_job(cfg, run_pendulum)
 
 
 if __name__ == "__main__":
-    main("pendulum", run)
+    main()

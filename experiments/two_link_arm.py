@@ -1,13 +1,18 @@
-"""Fig. 4.2: iLQR moves the two-link arm to its target.  python experiments/two_link_arm.py"""
+"""Fig. 4.2: iLQR moves the two-link arm to its target.
 
-from _common import main
-from _lowdim import run_low_dimensional
+python experiments/two_link_arm.py
+"""
+
+import hydra
+
+from torch_ilqr.experiment.app import run_job
+from torch_ilqr.experiment.lowdim import run_two_link_arm
 
 
-def run(cfg, out_dir):
-    return run_low_dimensional(cfg, out_dir, "fig4_2_two_link_arm",
-                               "Two-link arm: shoulder angle x1 and torque u1 (Fig. 4.2)")
+@hydra.main(version_base="1.3", config_path="../conf", config_name="two_link_arm")
+def main(cfg) -> None:
+    run_job(cfg, run_two_link_arm)
 
 
 if __name__ == "__main__":
-    main("two_link_arm", run)
+    main()

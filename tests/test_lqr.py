@@ -1,11 +1,39 @@
 """ti.lqr against the closed-form least-squares solution of the stacked problem."""
 
+from types import SimpleNamespace
+
 import pytest
 import torch
 
 import torch_ilqr as ti
 from tests.conftest import random_controllable
 from torch_ilqr.lqr import augment, augmented_riccati_step, stage_cost_matrix, stage_matrices
+
+
+def thesis_riccati_step(S, s, A, B, Q, R, qx, ru, mu=None):
+    """Eqs. (2.16)-(2.18) written out (independent of the library's homogeneous form):
+    Q_uu = R + BᵀSB (+ shift), K = −Q_uu⁻¹ BᵀSA, k = −Q_uu⁻¹ Q_u, and the value update
+    consistent with the (possibly shifted) gains (Tassa, Erez & Todorov 2012, eq. 11)."""
+    BtS = B.mT @ S
+    Quu = R + BtS @ B
+    Qux = BtS @ A
+    Qu = ru + (B.mT @ s.unsqueeze(-1)).squeeze(-1)
+    Qx = qx + (A.mT @ s.unsqueeze(-1)).squeeze(-1)
+    Qxx = Q + A.mT @ S @ A
+    Quu_reg = Quu
+    if mu is not None:
+        m = Quu.shape[-1]
+        Quu_reg = Quu + (mu * Quu.diagonal(dim1=-2, dim2=-1).sum(-1) / m)[..., None, None] \
+            * torch.eye(m, dtype=Quu.dtype)
+    sol = -torch.linalg.solve(Quu_reg, torch.cat([Qu.unsqueeze(-1), Qux], dim=-1))
+    k, K = sol[..., 0], sol[..., 1:]
+    Quu_k = (Quu @ k.unsqueeze(-1)).squeeze(-1)
+    S_new = Qxx + K.mT @ (Quu @ K + Qux) + Qux.mT @ K
+    s_new = Qx + (K.mT @ (Quu_k + Qu).unsqueeze(-1)).squeeze(-1) + (
+        Qux.mT @ k.unsqueeze(-1)).squeeze(-1)
+    return SimpleNamespace(S=0.5 * (S_new + S_new.mT), s=s_new, K=K, k=k,
+                           d1=(k * Qu).sum(-1), d2=(k * Quu_k).sum(-1))
+
 
 
 def stacked_optimum(As, Bs, Q, R, Qf, x0):
@@ -84,7 +112,8 @@ def test_lqr_bad_input(kwargs, match):
 @pytest.mark.parametrize("m", [1, 2])  # m = 1 takes the scalar division path
 @pytest.mark.parametrize("with_mu", [False, True])
 def test_augmented_step_equals_the_thesis_form(with_mu, m):
-    """One step in homogeneous coordinates == eqs. (2.16)-(2.18) written out (riccati_step)."""
+    """One step in homogeneous coordinates == eqs. (2.16)-(2.18) written out, and so is the
+    library's riccati_step (the same step in the thesis's notation)."""
     g = torch.Generator().manual_seed(7)
     Bn, n = 4, 3
     L = torch.randn(Bn, n, n, generator=g)
@@ -94,7 +123,11 @@ def test_augmented_step_equals_the_thesis_form(with_mu, m):
     Q, R = torch.eye(n) * 0.7, torch.eye(m) * 0.2
     qx, ru = torch.randn(Bn, n, generator=g), torch.randn(Bn, m, generator=g)
     mu = torch.full((Bn,), 0.3) if with_mu else None
-    ref = ti.riccati_step(S, s, A, B, Q, R, qx, ru, mu)
+    ref = thesis_riccati_step(S, s, A, B, Q, R, qx, ru, mu)
+    lib = ti.riccati_step(S, s, A, B, Q, R, qx, ru, mu)
+    for key in ("S", "s", "K", "k", "d1", "d2"):
+        torch.testing.assert_close(getattr(lib, key), getattr(ref, key), rtol=1e-12, atol=1e-12)
+    assert bool(lib.ok.all())
     St = torch.zeros(Bn, n + 1, n + 1)
     St[:, 0, 1:], St[:, 1:, 0], St[:, 1:, 1:] = s, s, S
     L = stage_matrices(stage_cost_matrix(Q, R), torch.cat([qx, ru], -1))

@@ -1,15 +1,15 @@
 """torch_ilqr: batched iterative LQR with balanced-truncation model reduction."""
 
-from torch_ilqr import problems, reduction, systems
+from torch_ilqr import disturbances, problems, reduction, systems
 from torch_ilqr.coarse_to_fine import CoarseToFineResult, coarse_to_fine, interpolate_controls
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics, discretize
-from torch_ilqr.lqr import LQRSolution, lqr, riccati_step
+from torch_ilqr.lqr import LQRSolution, backward_pass, lqr, riccati_step
 from torch_ilqr.mpc import MPC, MPCResult
 from torch_ilqr.multistart import multistart
 from torch_ilqr.result import ILQRResult, Status
 from torch_ilqr.rollout import AffinePolicy, Rollout, simulate
-from torch_ilqr.solver import ILQR, backward_pass, forward_pass
+from torch_ilqr.solver import ILQR, forward_pass
 
 __all__ = [
     "ILQR",
@@ -28,6 +28,7 @@ __all__ = [
     "Status",
     "backward_pass",
     "discretize",
+    "disturbances",
     "forward_pass",
     "lqr",
     "multistart",

@@ -3,6 +3,9 @@ the argument and says what was expected and what was given."""
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor
 
@@ -66,8 +69,76 @@ def check_psd(M: Tensor, name: str, *, strict: bool, rtol: float = 1e-10) -> Non
         )
 
 
-def check_positive(value: float, name: str) -> float:
-    value = float(value)
-    if not value > 0 or value != value or value == float("inf"):
-        raise ValueError(f"{name} must be a finite number > 0, got {value}")
-    return value
+def check_positive(value, name: str) -> float:
+    """A finite real number > 0 (Python, NumPy or 0-d torch scalar; not a bool) as a float."""
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        x = float(value)
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise ValueError(f"{name} must be a real number, got {value!r}") from exc
+    if not (math.isfinite(x) and x > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {x}")
+    return x
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Validated inputs with one leading batch dim B: x0 (B, n), U0 (B, N, m) or None,
+    noise (B, N, m) or None; ``unbatched`` when x0 was (n,) and U0 (N, m) (or absent) and no
+    other input carried a batch."""
+
+    x0: Tensor
+    U0: Tensor | None
+    noise: Tensor | None
+    size: int
+    unbatched: bool
+
+
+def batch_inputs(x0, n: int, *, U0=None, m: int | None = None, N: int | None = None,
+                 noise=None, sizes: dict[str, int] | None = None, finite: bool = False) -> Batch:
+    """The one check of an initial state, initial controls and actuator noise.
+
+    x0: (n,) or (B, n).  U0: (N, m) or (B, N, m), N >= 1.  noise: (N, m) or (B, N, m), with N
+    from U0 or the argument ``N``.  sizes: batch sizes of other inputs by name (1 or B).  Every
+    batch size must be 1 or the common B; the results are expanded to B (x0 and U0 contiguous).
+    ``finite`` also rejects inf/nan in x0 and U0.  U0 and noise take x0's dtype.
+    """
+    x0 = as_tensor(x0, "x0")
+    if x0.ndim not in (1, 2) or x0.shape[-1] != n:
+        raise ValueError(f"x0 must have shape ({n},) or (B, {n}), got {tuple(x0.shape)}")
+    found = {"x0": 1 if x0.ndim == 1 else x0.shape[0]}
+    if U0 is not None:
+        U0 = as_tensor(U0, "U0", dtype=x0.dtype)
+        if U0.device != x0.device:
+            raise ValueError(f"x0 and U0 must be on one device, got {x0.device} and {U0.device}")
+        if U0.ndim not in (2, 3) or U0.shape[-1] != m or U0.shape[-2] < 1:
+            raise ValueError(f"U0 must have shape (N, {m}) or (B, N, {m}), got "
+                             f"{tuple(U0.shape)}")
+        N = U0.shape[-2]
+        found["U0"] = 1 if U0.ndim == 2 else U0.shape[0]
+    if noise is not None:
+        noise = as_tensor(noise, "noise", dtype=x0.dtype, device=x0.device)
+        if noise.ndim not in (2, 3) or tuple(noise.shape[-2:]) != (N, m):
+            raise ValueError(f"noise must have shape ({N}, {m}) or (B, {N}, {m}), got "
+                             f"{tuple(noise.shape)}")
+        found["noise"] = 1 if noise.ndim == 2 else noise.shape[0]
+    if finite:
+        check_finite(x0, "x0")
+        if U0 is not None:
+            check_finite(U0, "U0")
+    unbatched = (x0.ndim == 1 and (U0 is None or U0.ndim == 2)
+                 and (noise is None or noise.ndim == 2) and not sizes)
+    found.update(sizes or {})
+    batched = {k: v for k, v in found.items() if v != 1}
+    if len(set(batched.values())) > 1:
+        names = " and ".join(batched)
+        raise ValueError(f"{names} batch sizes differ: got different batch sizes {batched}, "
+                         "each must be 1 or a common B")
+    B = next(iter(batched.values()), 1)
+    x0 = x0.reshape(-1, n).expand(B, n).contiguous()
+    if U0 is not None:
+        U0 = U0.reshape(-1, N, m).expand(B, N, m).contiguous()
+    if noise is not None:
+        noise = noise.reshape(-1, N, m).expand(B, N, m)
+    return Batch(x0, U0, noise, B, unbatched)

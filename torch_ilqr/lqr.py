@@ -1,4 +1,5 @@
-"""The Riccati step shared by LQR and iLQR, and finite-horizon discrete LQR (Theorem 2.3.1).
+"""The LQ subproblem: the Riccati step, its backward sweep about a trajectory (iLQR's backward
+pass), and finite-horizon discrete LQR (Theorem 2.3.1).
 
 Shapes: S (..., n, n), s (..., n) value Hessian and gradient; A (..., n, n), B (..., n, m);
 K (..., m, n), k (..., m).  All quantities refer to the half cost J/2 (the scale the thesis's
@@ -13,6 +14,7 @@ import torch
 from torch import Tensor
 
 from torch_ilqr._validation import as_tensor, check_psd
+from torch_ilqr.cost import QuadraticCost
 
 
 @dataclass(frozen=True)
@@ -50,27 +52,24 @@ def riccati_step(
     ``mu`` (...,) is a relative Levenberg–Marquardt shift: Q_uu + mu · (tr Q_uu / m) · I.
     With mu = 0: K = −(BᵀSB + R)⁻¹ BᵀSA (thesis −K), k = −K_v v − K_u u, S_k and v_k as
     eqs. (2.17)-(2.18). With mu > 0 the value update is the one consistent with the shifted
-    gains (Tassa, Erez & Todorov 2012, eq. 11).
+    gains (Tassa, Erez & Todorov 2012, eq. 11).  The step itself is
+    ``augmented_riccati_step`` (the solver's), in the thesis's (S, s) notation.
     """
-    BtS = B.mT @ S
-    Quu = R + BtS @ B
-    Qux = BtS @ A
-    Qu = ru + (B.mT @ s.unsqueeze(-1)).squeeze(-1)
-    Qx = qx + (A.mT @ s.unsqueeze(-1)).squeeze(-1)
-    Qxx = Q + A.mT @ S @ A
-    Quu_reg = Quu if mu is None else levenberg_marquardt_shift(Quu, mu)
-    L, info = torch.linalg.cholesky_ex(Quu_reg)
-    sol = -torch.cholesky_solve(torch.cat([Qu.unsqueeze(-1), Qux], dim=-1), L)
-    k, K = sol[..., 0], sol[..., 1:]
-    Quu_k = (Quu @ k.unsqueeze(-1)).squeeze(-1)
-    S_new = Qxx + K.mT @ (Quu @ K + Qux) + Qux.mT @ K
-    S_new = 0.5 * (S_new + S_new.mT)
-    s_new = Qx + (K.mT @ (Quu_k + Qu).unsqueeze(-1)).squeeze(-1) + (
-        Qux.mT @ k.unsqueeze(-1)
-    ).squeeze(-1)
-    d1 = (k * Qu).sum(-1)
-    d2 = (k * Quu_k).sum(-1)
-    return RiccatiStep(S_new, s_new, K, k, d1, d2, info == 0)
+    n = S.shape[-1]
+    lead = torch.broadcast_shapes(S.shape[:-2], s.shape[:-1], A.shape[:-2], B.shape[:-2],
+                                  qx.shape[:-1], ru.shape[:-1])
+    St = S.new_zeros(*lead, 1 + n, 1 + n)  # constant 0: the new one is the model change
+    St[..., 0, 1:] = s
+    St[..., 1:, 0] = s
+    St[..., 1:, 1:] = S
+    g = torch.cat([qx.expand(*lead, -1), ru.expand(*lead, -1)], dim=-1)
+    L = stage_matrices(stage_cost_matrix(Q, R), g)
+    step = augmented_riccati_step(St, augment(A, B).expand(*lead, 1 + n, -1), L, mu)
+    k, K = step.G[..., 0], step.G[..., 1:]
+    d1 = (k * step.Qu).sum(-1)
+    # the constant entry is c_k = 2 kᵀQ_u + kᵀQ_uu k (c_{k+1} = 0), so d2 = c_k − 2 d1
+    return RiccatiStep(step.S[..., 1:, 1:], step.S[..., 1:, 0], K, k, d1,
+                       step.S[..., 0, 0] - 2.0 * d1, step.ok)
 
 
 def augment(A: Tensor, B: Tensor) -> Tensor:
@@ -143,6 +142,106 @@ def augmented_riccati_step(S: Tensor, F: Tensor, L: Tensor, mu: Tensor | None = 
     else:  # consistent with the shifted gains (Tassa, Erez & Todorov 2012, eq. 11)
         S_new = H[..., :n1, :n1] + G.mT @ (Quu @ G + rhs) + rhs.mT @ G
     return AugmentedStep(0.5 * (S_new + S_new.mT), G, rhs[..., 0], ok)
+
+
+# -- the iLQR backward pass: the Riccati step swept over a trajectory ----------------------
+# Precompute the augmented Jacobians of all steps when they take at most this many entries;
+# beyond it (large n) they are built step by step, which costs nothing next to the products.
+AUGMENT_ALL_MAX_ENTRIES = 2**25
+
+
+@dataclass(frozen=True)
+class BackwardPass:
+    G: Tensor   # (B, N, m, 1+n) [k | K] per step
+    d1: Tensor  # (B,) Σ kᵀ Q_u
+    d2: Tensor  # (B,) Σ kᵀ Q_uu k
+    ok: Tensor  # (B,) bool, every Q_uu was positive definite and everything stayed finite
+    finite: Tensor  # (B,) bool, gains and value function stayed finite
+
+    @property
+    def K(self) -> Tensor:
+        """(B, N, m, n) feedback gains."""
+        return self.G[..., 1:]
+
+    @property
+    def k(self) -> Tensor:
+        """(B, N, m) feed-forward terms."""
+        return self.G[..., 0]
+
+    def expected_change(self, alpha: Tensor | float) -> Tensor:
+        """Model-predicted change of J (full scale) for step size alpha: 2αd1 + α²d2."""
+        return 2.0 * alpha * self.d1 + alpha * alpha * self.d2
+
+
+class Jacobians:
+    """A_k, B_k of every step, handed out per step in the augmented form augment(A_k, B_k)."""
+
+    def __init__(self, A: Tensor, Bu: Tensor):
+        self.A, self.Bu = A, Bu
+        n, m = A.shape[-1], Bu.shape[-1]
+        self.small = A.shape[0] * A.shape[1] * (n + 1) * (n + m + 1) <= AUGMENT_ALL_MAX_ENTRIES
+        self._steps = augment(A, Bu).unbind(1) if self.small else None
+
+    def __getitem__(self, t: int) -> Tensor:
+        if self._steps is not None:
+            return self._steps[t]
+        return augment(self.A[:, t], self.Bu[:, t])
+
+    def prediction(self, G: Tensor) -> list[Tensor] | None:
+        """P_t = [B_t k_t | A_t + B_t K_t] (B, n, 1+n) for all t, so that the linear prediction
+        of x_{t+1} under u = U + G [α; δx] is X_{t+1} + P_t [α; δx]; None for large n."""
+        if not self.small:
+            return None
+        P = self.Bu @ G
+        P[..., 1:] += self.A
+        return list(P.unbind(1))
+
+
+def backward_pass(
+    A: Tensor, Bu: Tensor, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tensor | None = None
+) -> BackwardPass:
+    """Riccati sweep about (X, U). A (B,N,n,n), Bu (B,N,n,m), X (B,N+1,n), U (B,N,m)."""
+    return _backward(Jacobians(A, Bu), X, U, cost, mu)
+
+
+def _backward(F: Jacobians, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tensor | None):
+    if mu is not None and not bool(mu.any()):
+        mu = None  # the unshifted step is the same step, with half the work
+    Bn, N, m = U.shape
+    n = X.shape[-1]
+    qx, ru, sN = cost.gradients(X, U)
+    g = torch.cat([qx, ru], dim=-1)
+    L = stage_cost_matrix(cost.Q, cost.R)
+    if L.ndim == 3:
+        L = L.unsqueeze(1)  # per-member (B, 1, ·, ·) against the steps
+    if F.small:
+        Ls = stage_matrices(L, g).unbind(1)
+    else:
+        Ls = [stage_matrices(L[:, 0] if L.ndim == 4 else L, g[:, t]) for t in range(N)]
+    S = X.new_zeros(Bn, 1 + n, 1 + n)
+    S[:, 0, 1:] = sN
+    S[:, 1:, 0] = sN
+    S[:, 1:, 1:] = cost.Qf
+    steps = [None] * N
+    for t in reversed(range(N)):
+        steps[t] = augmented_riccati_step(S, F[t], Ls[t], mu)
+        S = steps[t].S
+    G = torch.stack([st.G for st in steps], dim=1)
+    Qu = torch.stack([st.Qu for st in steps], dim=1)
+    ok = torch.stack([st.ok for st in steps], dim=-1).all(-1)
+    d1 = (G[..., 0] * Qu).sum((-1, -2))
+    d2 = S[:, 0, 0] - 2.0 * d1  # c_0 = Σ (2 kᵀQ_u + kᵀQ_uu k)
+    finite = finite_rows(G) & torch.isfinite(d1 + d2)
+    return BackwardPass(G, d1, d2, ok & finite, finite)
+
+
+def finite_rows(*tensors: Tensor) -> Tensor:
+    """(B,) bool: every entry of member b of every tensor (B, ...) is finite."""
+    ok = torch.ones(tensors[0].shape[0], dtype=torch.bool, device=tensors[0].device)
+    for t in tensors:
+        ok &= torch.isfinite(t.reshape(t.shape[0], -1)).all(-1)
+    return ok
+
 
 
 @dataclass(frozen=True)

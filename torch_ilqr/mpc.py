@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torch_ilqr._validation import as_tensor
+from torch_ilqr._validation import batch_inputs
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
 from torch_ilqr.rollout import AffinePolicy, Observe, Rollout, simulate
@@ -110,28 +110,11 @@ class MPC:
         noise: None, (N, m) or (B, N, m) actuator noise (see ``simulate``).  cost: the task's
         cost, evaluated on the plant's closed-loop trajectory.
         """
-        x0 = as_tensor(x0, "x0")
-        U0 = as_tensor(U0, "U0", dtype=x0.dtype)
-        m = self.solver.dynamics.control_dim
-        if U0.ndim not in (2, 3) or U0.shape[-1] != m or U0.shape[-2] < 1:
-            raise ValueError(f"U0 must have shape (N, {m}) or (B, N, {m}), got "
-                             f"{tuple(U0.shape)}")
-        n = plant.state_dim
-        if x0.ndim not in (1, 2) or x0.shape[-1] != n:
-            raise ValueError(f"x0 must have shape ({n},) or (B, {n}), got {tuple(x0.shape)}")
-        N = U0.shape[-2]
-        if noise is not None:
-            noise = as_tensor(noise, "noise", dtype=x0.dtype)
-            if noise.ndim not in (2, 3) or noise.shape[-2:] != (N, m):
-                raise ValueError(f"noise must have shape ({N}, {m}) or (B, {N}, {m}), got "
-                                 f"{tuple(noise.shape)}")
-        x, plan = x0.reshape(-1, n), U0.reshape(-1, N, m)
-        sizes = {x.shape[0], plan.shape[0], 1 if noise is None or noise.ndim == 2
-                 else noise.shape[0]} - {1}
-        if len(sizes) > 1:
-            raise ValueError(f"x0, U0 and noise have different batch sizes {sorted(sizes)}")
-        Bt = sizes.pop() if sizes else 1
-        x, plan = x.expand(Bt, n), plan[:, : self._window(0, N)].expand(Bt, -1, -1)
+        n, m = plant.state_dim, self.solver.dynamics.control_dim
+        batch = batch_inputs(x0, n, U0=U0, m=m, noise=noise)
+        x, plan, noise = batch.x0, batch.U0, batch.noise
+        N = plan.shape[1]
+        plan = plan[:, : self._window(0, N)]
         Xs, Us = [x.unsqueeze(1)], []
         steps, times, iters, status, predicted = [], [], [], [], []
         for j in range(0, N, self.interval):

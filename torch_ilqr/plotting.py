@@ -135,3 +135,53 @@ def plot_norms(t, series: Mapping[str, Sequence[float]], *, ylabel: str, title: 
     ax.set_title(title)
     ax.legend()
     return fig
+
+
+def plot_series(series: Mapping[str, Mapping[int, float]],
+                references: Mapping[str, float] | None = None, *, xlabel: str, ylabel: str,
+                title: str = "", infinite: str = "ROM blew up", ax=None):
+    """Log-scale lines of values against an integer x, dashed horizontal references.
+
+    series: label -> {x: value}; an infinite value is drawn on the top edge, its legend entry
+    saying ``infinite``.  references: label -> value.
+    """
+    fig = plot_errors_by_order(series, title=title, ax=ax)
+    ax = fig.axes[0] if ax is None else ax
+    for line in ax.lines:
+        line.set_label(line.get_label().replace(": ROM blew up", f": {infinite}"))
+    for i, (name, value) in enumerate((references or {}).items()):
+        ax.axhline(value, color=f"C{len(series) + i}", ls="--", lw=1, label=name)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=7)
+    return fig
+
+
+def plot_distributions(data: Mapping[str, Mapping[str, Sequence[float]]], *, title: str = "",
+                       ylabel: str = "FOM cost"):
+    """Box plots of samples: one panel per group (scenario), one box per label (controller).
+
+    data: group -> label -> samples; non-finite samples are left out and counted in the
+    panel's title.
+    """
+    import math
+
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(data), figsize=(4.0 * len(data), 3.6), squeeze=False,
+                             layout="constrained")
+    for ax, (group, by_label) in zip(axes[0], data.items(), strict=True):
+        names = list(by_label)
+        vals = [[v for v in by_label[k] if math.isfinite(v)] for k in names]
+        ax.boxplot(vals, showmeans=True)
+        ax.set_xticks(range(1, len(names) + 1), [n.replace(" ", "\n") for n in names],
+                      fontsize=7)
+        blown = {k: sum(not math.isfinite(v) for v in by_label[k]) for k in names}
+        ax.set_title(group + "".join(f"\n{k}: {c} non-finite" for k, c in blown.items() if c),
+                     fontsize=9)
+        ax.set_ylabel(ylabel)
+    fig.suptitle(title)
+    return fig

@@ -1,7 +1,9 @@
 """The thesis's control problems, ready to solve, and their reduced versions.
 
-A ``Problem`` bundles discrete dynamics, a cost and an initial state; ``reduce`` turns a
-quadratic problem into its ROM (or a zero-padded batch of ROMs) for given projections.
+A ``Problem`` bundles discrete dynamics, a cost and an initial state.  ``balance`` computes the
+BT or LQG-BT projection of a quadratic problem's linear part, ``reduce`` turns the problem into
+its ROM (or a zero-padded batch of ROMs) for given projections, ``restriction`` reads a full
+state in ROM coordinates, and ``regrid`` poses the same problem on another time grid.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
+from torch_ilqr import reduction
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics, discretize
 from torch_ilqr.solver import ILQR
@@ -41,6 +44,22 @@ class Problem:
 
     def solver(self, **options) -> ILQR:
         return ILQR(self.dynamics, self.cost, **options)
+
+    def regrid(self, N: int) -> Problem:
+        """The same problem over the same span T = horizon · dt on N steps (dt = T / N).
+
+        The running cost Σ_k x_kᵀQx_k + u_kᵀRu_k is a Riemann sum, kept comparable across
+        grids by scaling Q and R by horizon / N; Q_f and the targets are kept.
+        """
+        if isinstance(N, bool) or int(N) != N or N < 1:
+            raise ValueError(f"N must be an integer >= 1, got {N!r}")
+        s = self.horizon / int(N)
+        c = self.cost
+        cost = QuadraticCost(s * c.Q, s * c.R, c.Qf, target=c.target,
+                             running_target=c.running_target)
+        dt = self.horizon * self.dt / int(N)
+        dynamics = discretize(self.system, dt, getattr(self.dynamics, "method", "rk4"))
+        return Problem(self.system, dynamics, cost, self.x0, int(N), dt)
 
 
 def _vec(values, dtype) -> Tensor:
@@ -81,6 +100,22 @@ def burgers(*, n: int = 101, m: int = 5, viscosity: float = 5e-4, z0: str = "sin
     return Problem(system, discretize(system, dt, method), cost, system.x0.clone(), horizon, dt)
 
 
+BALANCINGS = {"bt": reduction.balanced_truncation, "lqgbt": reduction.lqg_balanced_truncation}
+
+
+def balance(problem: Problem, method: str = "bt", order: int = 5) -> reduction.Projection:
+    """BT or LQG-BT (``method`` "bt" or "lqgbt") of the linear part (A, B, C) of a quadratic
+    problem's system, at ``order``; LQG-BT weighs the inputs with the cost's R."""
+    if method not in BALANCINGS:
+        raise ValueError(f"method must be one of {sorted(BALANCINGS)}, got {method!r}")
+    system = problem.system
+    if not all(hasattr(system, k) for k in ("A", "B", "C")):
+        raise ValueError(f"balance needs a system with A, B, C, got {type(system).__name__}")
+    A, B, C = (M.detach().cpu().numpy() for M in (system.A, system.B, system.C))
+    kwargs = {"R": problem.cost.R.detach().cpu().numpy()} if method == "lqgbt" else {}
+    return BALANCINGS[method](A, B, C, order, **kwargs)
+
+
 def reduce(problem: Problem, projections) -> Problem:
     """The ROM problem of a quadratic-system problem for one projection or a sequence of them.
 
@@ -111,3 +146,25 @@ def reduce(problem: Problem, projections) -> Problem:
 def _restrict(v: Tensor, W: Tensor) -> Tensor:
     """Wᵀ v for W (n, r) -> (r,), or W (K, n, r) -> (K, r)."""
     return v @ W if W.ndim == 2 else W.mT @ v
+
+
+RESTRICTIONS = ("galerkin", "least_squares")
+
+
+def restriction(rom: Problem, Q: Tensor, kind: str = "galerkin"):
+    """How a controller on ``rom`` reads a full state: x (B, n) -> z (B, r) or (K, r).
+
+    "galerkin": z = Wᵀx (the Petrov–Galerkin restriction, ``rom.system.restrict``);
+    "least_squares": z = (VᵀQV)⁺VᵀQx, the ROM state whose lift V z is Q-closest to x (Q the
+    full model's state weight (n, n); the pseudo-inverse keeps a zero-padded member's padding
+    at 0).  For a stacked ROM batch (V (K, n, r)) one x gives K restrictions.
+    """
+    if kind == "galerkin":
+        return rom.system.restrict
+    if kind != "least_squares":
+        raise ValueError(f"kind must be one of {RESTRICTIONS}, got {kind!r}")
+    V = rom.system.V  # (n, r) or (K, n, r)
+    P = torch.linalg.pinv(V.mT @ Q @ V) @ V.mT @ Q  # (r, n) or (K, r, n)
+    if P.ndim == 2:
+        return lambda x: x @ P.mT
+    return lambda x: (P @ x.expand(P.shape[0], -1).unsqueeze(-1)).squeeze(-1)

@@ -19,10 +19,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torch_ilqr._validation import as_tensor
+from torch_ilqr._validation import as_tensor, batch_inputs
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
-from torch_ilqr.solver import backward_pass
+from torch_ilqr.lqr import backward_pass
 
 Observe = Callable[[Tensor], Tensor]
 
@@ -133,13 +133,6 @@ class Rollout:
         return cls(X, U, J, finite, first)
 
 
-def _batch_size(*tensors: Tensor) -> int:
-    sizes = {t.shape[0] for t in tensors if t is not None} - {1}
-    if len(sizes) > 1:
-        raise ValueError(f"x0, policy and noise have different batch sizes {sorted(sizes)}")
-    return sizes.pop() if sizes else 1
-
-
 def simulate(dynamics: DiscreteDynamics, x0, policy: AffinePolicy, *,
              observe: Observe | None = None, noise=None,
              cost: QuadraticCost | None = None) -> Rollout:
@@ -150,25 +143,19 @@ def simulate(dynamics: DiscreteDynamics, x0, policy: AffinePolicy, *,
     (B, r), the policy's coordinates (default: z = x).  cost: evaluated on the result.
     Batch sizes of x0, policy and noise must be equal or 1.
     """
-    x0 = as_tensor(x0, "x0")
-    n = dynamics.state_dim
-    if x0.ndim not in (1, 2) or x0.shape[-1] != n:
-        raise ValueError(f"x0 must have shape ({n},) or (B, {n}), got {tuple(x0.shape)}")
-    x0 = x0.reshape(-1, n)
     N, m = policy.horizon, policy.U.shape[-1]
     if m != dynamics.control_dim:
         raise ValueError(f"policy has m = {m} controls but dynamics has "
                          f"m = {dynamics.control_dim}")
-    if noise is not None:
-        noise = _batched(as_tensor(noise, "noise", dtype=x0.dtype), "noise", 2, "(N, m)")
-        if noise.shape[1:] != (N, m):
-            raise ValueError(f"noise must have shape ({N}, {m}) or (B, {N}, {m}), got "
-                             f"{tuple(noise.shape)}")
-    Bt = _batch_size(x0, policy.U, policy.K, noise)
+    sizes = {"policy": policy.U.shape[0]}
+    if policy.K is not None:
+        sizes["policy gains"] = policy.K.shape[0]
+    batch = batch_inputs(x0, dynamics.state_dim, m=m, N=N, noise=noise, sizes=sizes)
+    x0, noise, Bt, n = batch.x0, batch.noise, batch.size, dynamics.state_dim
     observe = (lambda x: x) if observe is None else observe
     X = x0.new_empty(Bt, N + 1, n)
     U = x0.new_empty(Bt, N, m)
-    x = x0.expand(Bt, n)
+    x = x0
     X[:, 0] = x
     for k in range(N):
         u = policy.control(k, None if policy.is_open_loop else observe(x)).expand(Bt, m)

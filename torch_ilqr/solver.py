@@ -1,4 +1,5 @@
-"""Batched iterative LQR (Li & Todorov 2004; thesis Algorithm 1).
+"""Batched iterative LQR (Li & Todorov 2004; thesis Algorithm 1): the forward pass, the line
+search and the ILQR module (the backward pass is ``torch_ilqr.lqr.backward_pass``).
 
 Shapes: B batch, N horizon, n state, m control.
   x0 (B, n)   U (B, N, m)   X (B, N+1, n)   A (B, N, n, n)   Bu (B, N, n, m)   K (B, N, m, n)
@@ -11,109 +12,18 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
 from torch_ilqr._linalg import matvec
-from torch_ilqr._validation import as_tensor, check_finite
+from torch_ilqr._validation import batch_inputs
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
-from torch_ilqr.lqr import augment, augmented_riccati_step, stage_cost_matrix, stage_matrices
+from torch_ilqr.lqr import Jacobians, _backward, finite_rows
 from torch_ilqr.result import ILQRResult, Status
 
 DEFAULT_ALPHAS = tuple(0.5**i for i in range(10))
-
-
-# Precompute the augmented Jacobians of all steps when they take at most this many entries;
-# beyond it (large n) they are built step by step, which costs nothing next to the products.
-AUGMENT_ALL_MAX_ENTRIES = 2**25
-
-
-@dataclass(frozen=True)
-class BackwardPass:
-    G: Tensor   # (B, N, m, 1+n) [k | K] per step
-    d1: Tensor  # (B,) Σ kᵀ Q_u
-    d2: Tensor  # (B,) Σ kᵀ Q_uu k
-    ok: Tensor  # (B,) bool, every Q_uu was positive definite and everything stayed finite
-    finite: Tensor  # (B,) bool, gains and value function stayed finite
-
-    @property
-    def K(self) -> Tensor:
-        """(B, N, m, n) feedback gains."""
-        return self.G[..., 1:]
-
-    @property
-    def k(self) -> Tensor:
-        """(B, N, m) feed-forward terms."""
-        return self.G[..., 0]
-
-    def expected_change(self, alpha: Tensor | float) -> Tensor:
-        """Model-predicted change of J (full scale) for step size alpha: 2αd1 + α²d2."""
-        return 2.0 * alpha * self.d1 + alpha * alpha * self.d2
-
-
-class _Jacobians:
-    """A_k, B_k of every step, handed out per step in the augmented form augment(A_k, B_k)."""
-
-    def __init__(self, A: Tensor, Bu: Tensor):
-        self.A, self.Bu = A, Bu
-        n, m = A.shape[-1], Bu.shape[-1]
-        self.small = A.shape[0] * A.shape[1] * (n + 1) * (n + m + 1) <= AUGMENT_ALL_MAX_ENTRIES
-        self._steps = augment(A, Bu).unbind(1) if self.small else None
-
-    def __getitem__(self, t: int) -> Tensor:
-        if self._steps is not None:
-            return self._steps[t]
-        return augment(self.A[:, t], self.Bu[:, t])
-
-    def prediction(self, G: Tensor) -> list[Tensor] | None:
-        """P_t = [B_t k_t | A_t + B_t K_t] (B, n, 1+n) for all t, so that the linear prediction
-        of x_{t+1} under u = U + G [α; δx] is X_{t+1} + P_t [α; δx]; None for large n."""
-        if not self.small:
-            return None
-        P = self.Bu @ G
-        P[..., 1:] += self.A
-        return list(P.unbind(1))
-
-
-def backward_pass(
-    A: Tensor, Bu: Tensor, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tensor | None = None
-) -> BackwardPass:
-    """Riccati sweep about (X, U). A (B,N,n,n), Bu (B,N,n,m), X (B,N+1,n), U (B,N,m)."""
-    return _backward(_Jacobians(A, Bu), X, U, cost, mu)
-
-
-def _backward(F: _Jacobians, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tensor | None):
-    if mu is not None and not bool(mu.any()):
-        mu = None  # the unshifted step is the same step, with half the work
-    Bn, N, m = U.shape
-    n = X.shape[-1]
-    qx, ru, sN = cost.gradients(X, U)
-    g = torch.cat([qx, ru], dim=-1)
-    L = stage_cost_matrix(cost.Q, cost.R)
-    if L.ndim == 3:
-        L = L.unsqueeze(1)  # per-member (B, 1, ·, ·) against the steps
-    if F.small:
-        Ls = stage_matrices(L, g).unbind(1)
-    else:
-        Ls = [stage_matrices(L[:, 0] if L.ndim == 4 else L, g[:, t]) for t in range(N)]
-    S = X.new_zeros(Bn, 1 + n, 1 + n)
-    S[:, 0, 1:] = sN
-    S[:, 1:, 0] = sN
-    S[:, 1:, 1:] = cost.Qf
-    steps = [None] * N
-    for t in reversed(range(N)):
-        steps[t] = augmented_riccati_step(S, F[t], Ls[t], mu)
-        S = steps[t].S
-    G = torch.stack([st.G for st in steps], dim=1)
-    Qu = torch.stack([st.Qu for st in steps], dim=1)
-    ok = torch.stack([st.ok for st in steps], dim=-1).all(-1)
-    d1 = (G[..., 0] * Qu).sum((-1, -2))
-    d2 = S[:, 0, 0] - 2.0 * d1  # c_0 = Σ (2 kᵀQ_u + kᵀQ_uu k)
-    finite = _finite_rows(G) & torch.isfinite(d1 + d2)
-    return BackwardPass(G, d1, d2, ok & finite, finite)
 
 
 def forward_pass(
@@ -125,11 +35,11 @@ def forward_pass(
     With the Jacobians A, Bu of (X, U), implicit dynamics start their solve for x_{t+1} from
     the linear prediction X_{t+1} + A_t δx_t + B_t δu_t.
     """
-    F = None if A is None or Bu is None else _Jacobians(A, Bu)
+    F = None if A is None or Bu is None else Jacobians(A, Bu)
     return _forward(dynamics, X, U, torch.cat([k.unsqueeze(-1), K], dim=-1), alpha, F)
 
 
-def _forward(dynamics, X: Tensor, U: Tensor, G: Tensor, alpha, F: _Jacobians | None):
+def _forward(dynamics, X: Tensor, U: Tensor, G: Tensor, alpha, F: Jacobians | None):
     """u_t = U_t + G_t [α; x_t − X_t], G = [k | K] (B, N, m, 1+n)."""
     Bn, N = U.shape[:2]
     a = alpha[:, None] if isinstance(alpha, Tensor) else X.new_full((Bn, 1), float(alpha))
@@ -157,13 +67,6 @@ def _rows(idx: Tensor, *tensors: Tensor) -> tuple[Tensor, ...]:
     return tuple(t.index_select(0, idx) for t in tensors)
 
 
-def _finite_rows(*tensors: Tensor) -> Tensor:
-    ok = torch.ones(tensors[0].shape[0], dtype=torch.bool, device=tensors[0].device)
-    for t in tensors:
-        ok &= torch.isfinite(t.reshape(t.shape[0], -1)).all(-1)
-    return ok
-
-
 class ILQR(nn.Module):
     """Iterative LQR on ``dynamics`` for a ``QuadraticCost``, batched over problems.
 
@@ -189,11 +92,11 @@ class ILQR(nn.Module):
         self,
         dynamics: DiscreteDynamics,
         cost: QuadraticCost,
+        *,
         tol: float = 1e-6,
         max_iter: int = 500,
         line_search: bool = False,
         regularization: float = 0.0,
-        *,
         alphas: Sequence[float] = DEFAULT_ALPHAS,
         armijo: float = 1e-4,
         reg_factor: float = 10.0,
@@ -246,31 +149,13 @@ class ILQR(nn.Module):
 
     # -- input handling --------------------------------------------------------------------
     def _batch_inputs(self, x0, U0) -> tuple[Tensor, Tensor, bool]:
-        n, m = self.dynamics.state_dim, self.dynamics.control_dim
-        x0 = as_tensor(x0, "x0")
-        U0 = as_tensor(U0, "U0", dtype=x0.dtype)
-        if U0.device != x0.device:
-            raise ValueError(f"x0 and U0 must be on one device, got {x0.device} and {U0.device}")
-        if x0.ndim not in (1, 2) or x0.shape[-1] != n:
-            raise ValueError(f"x0 must have shape ({n},) or (B, {n}), got {tuple(x0.shape)}")
-        if U0.ndim not in (2, 3) or U0.shape[-1] != m or U0.shape[-2] < 1:
-            raise ValueError(f"U0 must have shape (N, {m}) or (B, N, {m}), got {tuple(U0.shape)}")
-        check_finite(x0, "x0")
-        check_finite(U0, "U0")
-        unbatched = x0.ndim == 1 and U0.ndim == 2
-        x0 = x0.reshape(-1, n)
-        U0 = U0.reshape(-1, *U0.shape[-2:])
         model_sizes = {getattr(m, "batch_size", None) for m in (self.cost, self.dynamics)} - {None}
         if len(model_sizes) > 1:
             raise ValueError(f"cost and dynamics have different member counts {model_sizes}")
-        unbatched = unbatched and not model_sizes
-        B = max(x0.shape[0], U0.shape[0], *model_sizes)
-        if x0.shape[0] not in (1, B) or U0.shape[0] not in (1, B):
-            raise ValueError(
-                f"x0 and U0 batch sizes differ from each other or from the model's {B}: "
-                f"x0 {tuple(x0.shape)}, U0 {tuple(U0.shape)}"
-            )
-        return x0.expand(B, n).contiguous(), U0.expand(B, *U0.shape[1:]).contiguous(), unbatched
+        batch = batch_inputs(x0, self.dynamics.state_dim, U0=U0, m=self.dynamics.control_dim,
+                             sizes={"model": model_sizes.pop()} if model_sizes else None,
+                             finite=True)
+        return batch.x0, batch.U0, batch.unbatched
 
     # -- the algorithm ---------------------------------------------------------------------
     @torch.no_grad()
@@ -325,7 +210,7 @@ class ILQR(nn.Module):
         X = dyn.rollout(x0, U)
         J = cost.evaluate(X, U)
         status = torch.full((Bt,), int(Status.RUNNING), dtype=torch.long, device=x0.device)
-        status[~_finite_rows(X, J)] = int(Status.DIVERGED)
+        status[~finite_rows(X, J)] = int(Status.DIVERGED)
         iters = torch.zeros(Bt, dtype=torch.long, device=x0.device)
         mu = torch.full((Bt,), self.regularization, dtype=x0.dtype, device=x0.device)
         G = X.new_zeros(Bt, U.shape[1], U.shape[2], 1 + X.shape[2])  # [k | K] per step
@@ -340,7 +225,7 @@ class ILQR(nn.Module):
             full = idx.numel() == Bt
             Xa, Ua, Ja, mua = (X, U, J, mu) if full else _rows(idx, X, U, J, mu)
             dyn_a, cost_a = (dyn, cost) if full else (dyn.select(idx), cost.select(idx))
-            jac = _Jacobians(*dyn_a.linearize(Xa, Ua))
+            jac = Jacobians(*dyn_a.linearize(Xa, Ua))
             use_mu = self.line_search or self.regularization > 0
             bw = _backward(jac, Xa, Ua, cost_a, mua if use_mu else None)
             if self.line_search:
@@ -380,10 +265,10 @@ class ILQR(nn.Module):
         """Algorithm 1: accept the full step; a non-finite rollout stops the member."""
         Xn, Un = _forward(dyn, X, U, bw.G, 1.0, jac)
         Jn = cost.evaluate(Xn, Un)
-        good = _finite_rows(Xn, Jn) & bw.ok
+        good = finite_rows(Xn, Jn) & bw.ok
         status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
         status[~bw.ok] = int(Status.NOT_POSITIVE_DEFINITE)
-        status[~_finite_rows(Xn, Jn) | ~bw.finite] = int(Status.DIVERGED)
+        status[~finite_rows(Xn, Jn) | ~bw.finite] = int(Status.DIVERGED)
         status[good & self._converged(J, Jn)] = int(Status.CONVERGED)
         g = good[:, None]
         Xn = torch.where(g[:, :, None], Xn, X)
@@ -402,12 +287,12 @@ class ILQR(nn.Module):
             tensors = (X, U, bw.G, jac.A, jac.Bu)
             Xs, Us, Gs, As, Bs = tensors if everyone else _rows(trial, *tensors)
             dyn_t, cost_t = (dyn, cost) if everyone else (dyn.select(trial), cost.select(trial))
-            jac_t = jac if everyone else _Jacobians(As, Bs)
+            jac_t = jac if everyone else Jacobians(As, Bs)
             Xt, Ut = _forward(dyn_t, Xs, Us, Gs, alpha, jac_t)
             Jt = cost_t.evaluate(Xt, Ut)
             expected = 2.0 * alpha * bw.d1[trial] + alpha * alpha * bw.d2[trial]
             Jo = J[trial]
-            good = _finite_rows(Xt, Jt) & (Jt < Jo) & (Jt - Jo <= self.armijo * expected)
+            good = finite_rows(Xt, Jt) & (Jt < Jo) & (Jt - Jo <= self.armijo * expected)
             win = trial[good]
             Xn[win], Un[win], Jn[win] = Xt[good], Ut[good], Jt[good]
             accepted[win] = True

@@ -287,7 +287,7 @@ BAD_INPUTS = [
     (dict(order=6), r"order must satisfy 1 <= order <= n = 5, got 6"),
     (dict(order=2.0), "order must be an integer"),
     (dict(order=True), "order must be an integer"),
-    (dict(rank_tol=-1.0), "rank_tol must be finite and > 0, got -1.0"),
+    (dict(rank_tol=-1.0), "rank_tol must be a finite number > 0, got -1.0"),
 ]
 BAD_R = [
     (np.eye(3), r"R must have shape \(2, 2\), got \(3, 3\)"),

@@ -73,8 +73,8 @@ A3, B3, C3, D3 = continuous(3, 1, 2, seed=3)
     [
         ((A3, B3, C3, D3[:, :0]), r"D must have shape \(2, 1\), got \(2, 0\)"),
         ((A3, B3[:2], C3, D3), r"B must have shape \(3, m\)"),
-        ((A3, B3, C3, D3, 0.0), "dt must be finite and > 0, got 0.0"),
-        ((A3, B3, C3, D3, np.nan), "dt must be finite and > 0"),
+        ((A3, B3, C3, D3, 0.0), "dt must be a finite number > 0, got 0.0"),
+        ((A3, B3, C3, D3, np.nan), "dt must be a finite number > 0"),
         ((A3, B3, C3, D3, "x"), "dt must be a real number"),
         ((np.diag([20.0, -1.0, -2.0]), B3, C3, D3, 0.1), "A has an eigenvalue at 2/dt = 20"),
     ],

@@ -67,16 +67,3 @@ def check_spd(value, name: str, m: int) -> np.ndarray:
             f"{name} must be symmetric positive definite, but its smallest eigenvalue is {lo:.3g}"
         )
     return 0.5 * (M + M.T)
-
-
-def check_positive(value, name: str) -> float:
-    """A finite real number > 0 (Python, NumPy or 0-d torch scalar)."""
-    try:
-        if isinstance(value, bool):
-            raise TypeError
-        x = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name} must be a real number, got {value!r}") from exc
-    if not (np.isfinite(x) and x > 0):
-        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
-    return x

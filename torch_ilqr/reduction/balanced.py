@@ -34,7 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from torch_ilqr.reduction._checks import check_order, check_positive, check_spd, check_system
+from torch_ilqr._validation import check_positive
+from torch_ilqr.reduction._checks import check_order, check_spd, check_system
 from torch_ilqr.reduction.gramians import lyapunov_pair, psd_factor, solve_riccati
 from torch_ilqr.reduction.projection import Projection, ReductionWarning
 

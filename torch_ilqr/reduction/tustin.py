@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from torch_ilqr.reduction._checks import as_matrix, check_positive, check_system
+from torch_ilqr._validation import check_positive
+from torch_ilqr.reduction._checks import as_matrix, check_system
 
 
 def _check_lti(A, B, C, D) -> tuple[np.ndarray, ...]:

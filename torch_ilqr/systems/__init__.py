@@ -14,6 +14,7 @@ from torch_ilqr.systems.quadratic import (
 from torch_ilqr.systems.stacked import StackedQuadraticSystem
 from torch_ilqr.systems.toys import LinearStateQuadraticControl, QuadraticStateLinearControl
 from torch_ilqr.systems.two_link_arm import TwoLinkArm
+from torch_ilqr.systems.viscosity import ViscosityBatch
 
 __all__ = [
     "Burgers",
@@ -29,5 +30,6 @@ __all__ = [
     "StackedQuadraticSystem",
     "ReducedQuadraticSystem",
     "TwoLinkArm",
+    "ViscosityBatch",
     "autograd_jacobians",
 ]

@@ -1,35 +1,26 @@
-"""The scaling study (issue 7): its config, its fits on synthetic data, and a seconds-long
+"""The scaling study: its config, its fits on synthetic data, and a seconds-long
 multirun sweep read back through results.json, the report and TensorBoard."""
 
 import json
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from torch_ilqr.config import register_configs
+from tests.experiment.helpers import REPO, compose_app, read_scalars, run_app
+from torch_ilqr.experiment.scaling import app as scaling
+from torch_ilqr.experiment.scaling import fitting, report
+from torch_ilqr.experiment.scaling.measure import IterationClock, batch_initial_states
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "experiments"))
-
-import scaling  # noqa: E402
-import scaling_report as report  # noqa: E402
-from _scaling import IterationClock, batch_initial_states  # noqa: E402
-from test_experiments import read_scalars, run_app  # noqa: E402
-
-register_configs()
 PRESETS = ["scaling_n", "scaling_n_rom", "scaling_N", "scaling_batch", "scaling_quick"]
 
 
 def compose_scaling(overrides=()):
-    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
-        return compose("scaling", overrides=list(overrides))
+    return compose_app("scaling", overrides)
 
 
 @pytest.mark.parametrize("preset", PRESETS)
@@ -47,8 +38,8 @@ def test_default_point_is_the_thesis_setup():
 
 
 def test_other_apps_have_no_scaling_node():
-    with initialize_config_dir(version_base="1.3", config_dir=str(REPO / "conf")):
-        assert compose("burgers_closed_loop").scaling is None
+    cfg = compose_app("burgers_closed_loop")
+    assert "scaling" not in cfg and "feedback" not in cfg and "mpc" not in cfg
 
 
 @pytest.mark.parametrize("override", ["scaling.foo=1", "scaling.batch=many"])
@@ -77,40 +68,40 @@ def test_check_needs_the_scaling_node():
 # -- fits ---------------------------------------------------------------------------------
 def test_power_law_fit_recovers_a_known_exponent():
     x = np.array([51.0, 101, 201, 401, 801])
-    exact = report.power_law_fit(x, 3e-6 * x**2.4)
+    exact = fitting.power_law_fit(x, 3e-6 * x**2.4)
     assert exact.exponent == pytest.approx(2.4) and exact.prefactor == pytest.approx(3e-6)
     assert exact.r2 == pytest.approx(1.0) and exact.exponent_se == pytest.approx(0, abs=1e-9)
     rng = np.random.default_rng(0)
     t = 3e-6 * x**2.4 * np.exp(0.1 * rng.standard_normal(x.size))
-    noisy = report.power_law_fit(x, t)
+    noisy = fitting.power_law_fit(x, t)
     assert abs(noisy.exponent - 2.4) < 3 * noisy.exponent_se and 0.9 < noisy.r2 < 1
     assert noisy.solve_for(float(noisy(400.0))) == pytest.approx(400.0)
-    two = report.power_law_fit([10, 20], [1, 8])
+    two = fitting.power_law_fit([10, 20], [1, 8])
     assert two.exponent == pytest.approx(3) and two.exponent_se is None and two.cov is None
 
 
 @pytest.mark.parametrize("x,t", [([1, 2], [1, -1]), ([1, 1], [1, 2]), ([1, 2, 3], [1, 2])])
 def test_power_law_fit_rejects_bad_data(x, t):
     with pytest.raises(ValueError):
-        report.power_law_fit(x, t)
+        fitting.power_law_fit(x, t)
 
 
 def test_crossing_of_two_fits():
     x = np.array([5.0, 10, 20, 40, 80])
     rng = np.random.default_rng(1)
-    a = report.power_law_fit(x, 0.01 * x**3 * np.exp(0.05 * rng.standard_normal(5)))
-    b = report.power_law_fit(x, 1.0 * x * np.exp(0.05 * rng.standard_normal(5)))
-    c = report.crossing(a, b)  # 0.01 x^3 = x at x = 10
+    a = fitting.power_law_fit(x, 0.01 * x**3 * np.exp(0.05 * rng.standard_normal(5)))
+    b = fitting.power_law_fit(x, 1.0 * x * np.exp(0.05 * rng.standard_normal(5)))
+    c = fitting.crossing(a, b)  # 0.01 x^3 = x at x = 10
     assert c["x"] == pytest.approx(10, rel=0.2) and c["interval"][0] < c["x"] < c["interval"][1]
     assert c["inside"]
-    assert report.crossing(a, a) is None
+    assert fitting.crossing(a, a) is None
 
 
 def test_bracketed_crossings_interpolate_in_log_log():
     x = [10, 100, 1000]
-    assert report.bracketed_crossings(x, [1, 100, 10000], [10, 10, 10]) == [pytest.approx(
+    assert fitting.bracketed_crossings(x, [1, 100, 10000], [10, 10, 10]) == [pytest.approx(
         math.sqrt(1000), rel=1e-9)]
-    assert report.bracketed_crossings(x, [1, 2, 3], [10, 10, 10]) == []
+    assert fitting.bracketed_crossings(x, [1, 2, 3], [10, 10, 10]) == []
 
 
 def test_aggregate_keeps_converged_and_stopped_runs_apart():
@@ -141,7 +132,7 @@ def test_iteration_clock_and_batch_states():
 
 
 # -- the app --------------------------------------------------------------------------------
-@pytest.mark.subprocess
+@pytest.mark.app
 def test_tiny_sweep_results_report_and_tensorboard(tmp_path):
     sweep = tmp_path / "sweep"
     run_app("scaling", f"hydra.sweep.dir={sweep}", "experiment=scaling_quick", "rom=bt",
@@ -186,7 +177,7 @@ def test_tiny_sweep_results_report_and_tensorboard(tmp_path):
     assert "| bt | 12 |" in (sweep / "summary.md").read_text()
 
 
-@pytest.mark.subprocess
+@pytest.mark.app
 def test_a_path_over_its_time_limit_is_recorded_not_fatal(tmp_path):
     run_app("scaling", f"hydra.run.dir={tmp_path}", "experiment=scaling_quick", "rom=none",
             "scaling.time_limit_s=0.5", "logger=none")
@@ -194,7 +185,7 @@ def test_a_path_over_its_time_limit_is_recorded_not_fatal(tmp_path):
     assert rec["status"] == "timeout" and not rec["complete"] and rec["wall_s"] < 30
 
 
-@pytest.mark.subprocess
+@pytest.mark.app
 def test_a_path_over_its_memory_cap_is_out_of_memory(tmp_path):
     # the n = 30000 model's dense M⁻¹ alone is 7.2 GB: its allocation fails in the child
     run_app("scaling", f"hydra.run.dir={tmp_path}", "experiment=scaling_quick", "rom=none",

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from _common import Outputs, build_problem, log, setup, solve
 from omegaconf import DictConfig
 
+from torch_ilqr.experiment.app import setup
+from torch_ilqr.experiment.builders import build_problem, log, solve
+from torch_ilqr.experiment.outputs import Outputs
 from torch_ilqr.plotting import plot_trajectory
 
 
@@ -37,3 +39,15 @@ def run_low_dimensional(cfg: DictConfig, out_dir: Path, figure: str, title: str)
     out.finish(results, {"cost": results["cost"], "iterations": results["iterations"],
                          "final_state_error": err})
     return results
+
+
+def run_pendulum(cfg: DictConfig, out_dir: Path) -> dict:
+    """Fig. 4.1: iLQR swings the inverted pendulum up."""
+    return run_low_dimensional(cfg, out_dir, "fig4_1_pendulum",
+                               "Inverted pendulum: angle x1 and torque u (Fig. 4.1)")
+
+
+def run_two_link_arm(cfg: DictConfig, out_dir: Path) -> dict:
+    """Fig. 4.2: iLQR moves the 2-link arm to its target."""
+    return run_low_dimensional(cfg, out_dir, "fig4_2_two_link_arm",
+                               "Two-link arm: shoulder angle x1 and torque u1 (Fig. 4.2)")

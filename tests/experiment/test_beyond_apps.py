@@ -1,15 +1,12 @@
 """The beyond-the-thesis apps: configs compose, and seconds-long versions run end to end
 (burgers_feedback as a Hydra app in a subprocess, the other two through their run())."""
 
-import importlib
 import json
 import math
-import sys
 
 import pytest
-import torch
 
-from tests.test_experiments import REPO, compose_app, read_scalars, run_app
+from tests.experiment.helpers import compose_app, read_scalars, run_app, run_in_process
 
 TINY = ["system.n=16", "system.horizon=20", "rom.order=3", "solver.max_iter=15",
         "solver.progress=false", "closed_loop.fom_max_iter=3", "mpc.interval=10",
@@ -38,7 +35,7 @@ def test_feedback_sweep_defaults_and_schema():
             compose_app("burgers_feedback", [bad])
 
 
-@pytest.mark.subprocess
+@pytest.mark.app
 def test_burgers_feedback_tiny(tmp_path):
     run_app("burgers_feedback", f"hydra.run.dir={tmp_path}", *TINY, "rom.orders=[1,3]")
     res = json.loads((tmp_path / "results.json").read_text())
@@ -55,61 +52,7 @@ def test_burgers_feedback_tiny(tmp_path):
     assert len(read_scalars(tmp_path / "tb", "mpc/bt/resolve_s")) == 2
 
 
-def experiments_module(name: str):
-    """experiments/<name>.py (the apps import their siblings by bare name)."""
-    sys.path.insert(0, str(REPO / "experiments"))
-    try:
-        return importlib.import_module(name)
-    finally:
-        sys.path.remove(str(REPO / "experiments"))
-
-
-def run_in_process(app: str, tmp_path, *overrides) -> dict:
-    """compose + the app's run(cfg, out_dir), without Hydra's job machinery or a new Python."""
-    threads = torch.get_num_threads()
-    try:
-        experiments_module(app).run(compose_app(app, list(overrides)), tmp_path)
-    finally:
-        torch.set_num_threads(threads)  # the app's setup() set its own
-    return json.loads((tmp_path / "results.json").read_text())
-
-
-def test_viscosity_batch_is_the_fom_at_each_members_viscosity():
-    import torch_ilqr as ti
-
-    beyond = experiments_module("_beyond")
-    fom = ti.systems.Burgers(n=12, m=3, viscosity=5e-4)
-    plant = beyond.ViscosityBatch(fom, torch.tensor([1.0, 4.0]))
-    g = torch.Generator().manual_seed(0)
-    x, u = torch.randn(2, 12, generator=g), torch.randn(2, 3, generator=g)
-    for b, eps in enumerate((5e-4, 2e-3)):
-        ref = ti.systems.Burgers(n=12, m=3, viscosity=eps)
-        torch.testing.assert_close(plant(x, u)[b], ref(x[b], u[b]), rtol=1e-13, atol=1e-15)
-        fx, fu = plant.jacobians(x, u)
-        rx, ru = ref.jacobians(x[b], u[b])
-        torch.testing.assert_close(fx[b], rx, rtol=1e-13, atol=1e-15)
-        torch.testing.assert_close(fu[b], ru, rtol=0, atol=0)
-    assert plant.select(torch.tensor([1])).factors.tolist() == [4.0]
-    with pytest.raises(ValueError, match="factors must be"):
-        beyond.ViscosityBatch(fom, torch.tensor([1.0, -1.0]))
-
-
-def test_regrid_keeps_the_riemann_sum_cost_comparable():
-    import torch_ilqr as ti
-
-    beyond = experiments_module("_beyond")
-    fine = ti.problems.burgers(n=12, m=3, horizon=40, dt=0.05)
-    coarse = beyond.regrid(fine, 10)
-    assert (coarse.horizon, coarse.dt) == (10, 0.2) and coarse.dynamics.dt == 0.2
-    torch.testing.assert_close(coarse.cost.Q, 4.0 * fine.cost.Q, rtol=0, atol=0)
-    torch.testing.assert_close(coarse.cost.R, 4.0 * fine.cost.R, rtol=0, atol=0)
-    torch.testing.assert_close(coarse.cost.Qf, fine.cost.Qf, rtol=0, atol=0)
-    U = 0.01 * torch.ones(1, 40, 3)  # constant controls: the two sums of u'Ru agree exactly
-    torch.testing.assert_close(coarse.cost.running(torch.zeros(1, 10, 12), U[:, :10]).sum(),
-                               fine.cost.running(torch.zeros(1, 40, 12), U).sum(),
-                               rtol=1e-14, atol=0)
-
-
+@pytest.mark.app
 def test_burgers_robustness_tiny(tmp_path):
     res = run_in_process("burgers_robustness", tmp_path, *TINY, "robustness.seeds=2",
                          "rom.method=bt", "logger=none", "feedback.restriction=least_squares")
@@ -124,8 +67,10 @@ def test_burgers_robustness_tiny(tmp_path):
     assert "| BT, mismatch |" in (tmp_path / "robustness.md").read_text()
 
 
+@pytest.mark.app
 def test_coarse_to_fine_tiny(tmp_path):
-    res = run_in_process("coarse_to_fine", tmp_path, *TINY, "coarse_to_fine.horizons=[10,20]",
+    tiny = [o for o in TINY if not o.startswith("mpc.")]  # this app has no MPC
+    res = run_in_process("coarse_to_fine", tmp_path, *tiny, "coarse_to_fine.horizons=[10,20]",
                          "coarse_to_fine.toy_horizons=[5]", "coarse_to_fine.toy_coarse=[2]",
                          "coarse_to_fine.pendulum_horizons=[10,20]", "rom.method=bt",
                          "logger=none")

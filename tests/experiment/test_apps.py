@@ -1,29 +1,17 @@
 """Every config composes; every app runs end to end in a subprocess with tiny overrides."""
 
 import json
-import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 
-from torch_ilqr.config import register_configs
+from tests.experiment.helpers import REPO, compose_app, read_scalars, run_app
 
-REPO = Path(__file__).resolve().parents[1]
-CONF = REPO / "conf"
 APPS = ["pendulum", "two_link_arm", "burgers_hsv", "burgers_open_loop", "burgers_closed_loop",
         "burgers"]
 TINY_BURGERS = ["system.n=24", "system.horizon=40", "rom.order=3", "rom.orders=[1,3]",
                 "closed_loop.fom_max_iter=3", "solver.max_iter=15", "solver.progress=false"]
-
-register_configs()
-
-
-def compose_app(name, overrides=()):
-    with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
-        return compose(name, overrides=list(overrides))
 
 
 @pytest.mark.parametrize("app", APPS)
@@ -58,25 +46,7 @@ def test_schema_rejects_unknown_keys_and_wrong_types(override):
         compose_app("burgers_closed_loop", [override])
 
 
-def run_app(app, *overrides, multirun=False, check=True):
-    env = dict(os.environ, PYTHONPATH=str(REPO), HYDRA_FULL_ERROR="1")
-    cmd = [sys.executable, str(REPO / "experiments" / f"{app}.py")]
-    cmd += (["-m"] if multirun else []) + list(overrides)
-    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"{app} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    return proc
-
-
-def read_scalars(tb_dir: Path, tag: str) -> list[float]:
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    ea = EventAccumulator(str(tb_dir), size_guidance={"scalars": 0})
-    ea.Reload()
-    return [e.value for e in ea.Scalars(tag)]
-
-
-@pytest.mark.subprocess
+@pytest.mark.app
 @pytest.mark.parametrize("app", ["pendulum", "two_link_arm"])
 def test_low_dimensional_apps(app, tmp_path):
     run_app(app, f"hydra.run.dir={tmp_path}")
@@ -90,7 +60,7 @@ def test_low_dimensional_apps(app, tmp_path):
     assert len(runs) == 1  # hparams went into the job's own run
 
 
-@pytest.mark.subprocess
+@pytest.mark.app
 def test_burgers_main_job_tiny(tmp_path):
     run_app("burgers", f"hydra.run.dir={tmp_path}", *TINY_BURGERS)
     res = json.loads((tmp_path / "results.json").read_text())
@@ -107,7 +77,7 @@ def test_burgers_main_job_tiny(tmp_path):
     assert rom == sorted(rom, reverse=True)
 
 
-@pytest.mark.subprocess
+@pytest.mark.app
 def test_closed_and_open_loop_apps_keys(tmp_path):
     run_app("burgers_closed_loop", f"hydra.run.dir={tmp_path / 'cl'}", *TINY_BURGERS)
     cl = json.loads((tmp_path / "cl" / "results.json").read_text())
@@ -120,7 +90,7 @@ def test_closed_and_open_loop_apps_keys(tmp_path):
     assert all(0 <= e < 10 for by in ol["errors"].values() for e in by.values())
 
 
-@pytest.mark.subprocess
+@pytest.mark.app
 def test_library_rejection_exits_nonzero_with_its_message(tmp_path):
     proc = run_app("burgers_closed_loop", f"hydra.run.dir={tmp_path}", *TINY_BURGERS,
                    "rom.order=99", check=False)
@@ -129,9 +99,11 @@ def test_library_rejection_exits_nonzero_with_its_message(tmp_path):
     assert json.loads((tmp_path / "results.json").read_text())["status"] == "failed"
 
 
-@pytest.mark.subprocess
+@pytest.mark.app
 @pytest.mark.parametrize("launcher", ["basic", "local_processes"])
 def test_two_job_multirun_and_summary(tmp_path, launcher):
+    if launcher == "local_processes":
+        pytest.importorskip("hydra_plugins.hydra_joblib_launcher", reason="the sweep extra")
     sweep = tmp_path / "sweep"
     run_app("burgers_closed_loop", f"hydra.sweep.dir={sweep}", *TINY_BURGERS,
             "closed_loop.fom_baseline=false", "rom.method=bt,lqgbt", f"hydra/launcher={launcher}",
@@ -146,7 +118,7 @@ def test_two_job_multirun_and_summary(tmp_path, launcher):
     assert "| bt |" in (sweep / "summary.md").read_text()
 
 
-@pytest.mark.subprocess
+@pytest.mark.app
 def test_a_failing_job_does_not_lose_the_others(tmp_path):
     sweep = tmp_path / "sweep"
     tiny = [o for o in TINY_BURGERS if not o.startswith("rom.order=")]

@@ -1,36 +1,30 @@
 """Section 4.3's Burgers experiments as functions of (cfg, outputs, problem) -> results dict,
-shared by the single-result apps and the main job ``burgers.py``."""
+and the runs of the apps built from them: the main job (``run_main``: everything plus the
+reproduction table), ``run_hsv`` (Fig. 4.3), ``run_open_loop`` (Figs. 4.4-4.6) and
+``run_closed_loop`` (Figs. 4.7-4.9)."""
 
 from __future__ import annotations
 
 import math
+import time
 
 import torch
-from _common import Outputs, log, make_solver, solve, timed
-from _report import METHOD_NAMES
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
-import torch_ilqr as ti
 from torch_ilqr import plotting
-
-REDUCERS = {"bt": ti.reduction.balanced_truncation, "lqgbt": ti.reduction.lqg_balanced_truncation}
-
-
-def methods_of(cfg: DictConfig) -> list[str]:
-    method = cfg.rom.method
-    if method == "both":
-        return ["bt", "lqgbt"]
-    if method not in REDUCERS:
-        raise ValueError(f"rom.method must be bt, lqgbt or both for this app, got {method!r}")
-    return [method]
-
-
-def projection(problem, method: str, order: int) -> tuple[ti.reduction.Projection, float]:
-    """BT or LQG-BT of the FOM's linear part (A, B, C) at ``order``; LQG-BT uses the cost's R."""
-    fom = problem.system
-    A, B, C = (M.detach().cpu().numpy() for M in (fom.A, fom.B, fom.C))
-    kwargs = {"R": problem.cost.R.detach().cpu().numpy()} if method == "lqgbt" else {}
-    return timed(REDUCERS[method], A, B, C, order, **kwargs)
+from torch_ilqr.experiment.app import setup
+from torch_ilqr.experiment.builders import (
+    METHOD_NAMES,
+    build_problem,
+    log,
+    make_solver,
+    methods_of,
+    projection,
+    rom_batch,
+    solve,
+)
+from torch_ilqr.experiment.outputs import Outputs, timed
+from torch_ilqr.experiment.reproduction import reproduction_table
 
 
 def hankel_values(cfg: DictConfig, out: Outputs, problem, count: int = 30) -> dict:
@@ -68,12 +62,9 @@ def open_loop(cfg: DictConfig, out: Outputs, problem) -> dict:
     U = sine_inputs(problem, cfg.open_loop.amplitude)
     X, fom_time = timed(problem.dynamics.rollout, problem.x0, U)
     Y = problem.system.output(X)
-    errors, blowups, lifted, projs, members, red_times = {}, {}, {}, [], [], {}
-    for method in methods_of(cfg):
-        proj, red_times[method] = projection(problem, method, max(orders))
-        projs += [proj.truncate(r) for r in orders]
-        members += [(method, r) for r in orders]
-    rom = ti.problems.reduce(problem, projs)
+    errors, blowups, lifted = {}, {}, {}
+    batch = rom_batch(problem, methods_of(cfg), orders)
+    rom, members, red_times = batch.problem, batch.members, batch.reduction_s
     Xr, rom_time = timed(rom.dynamics.rollout, rom.x0, U.expand(len(members), *U.shape))
     Yr = rom.system.output(Xr)
     finite = torch.isfinite(Yr).all(-1)  # (K, N+1): a quadratic ROM can blow up
@@ -122,25 +113,21 @@ def closed_loop(cfg: DictConfig, out: Outputs, problem, tag: str = "closed_loop"
     orders = sorted({int(r) for r in cfg.rom.orders} | {int(cfg.rom.order)})
     methods = methods_of(cfg)
     results: dict = {"orders": orders, "linearization": cfg.solver.linearization}
-    projs, members, red_times = [], [], {}
-    for method in methods:
-        proj, red_times[method] = projection(problem, method, max(orders))
-        projs += [proj.truncate(r) for r in orders]
-        members += [(method, r) for r in orders]
-    rom = ti.problems.reduce(problem, projs)
+    batch = rom_batch(problem, methods, orders)
+    rom, members, red_times = batch.problem, batch.members, batch.reduction_s
     res = solve(rom, cfg, logger=out.solver_logger(f"{tag}/rom_cost"))
     X_fom, J_fom = _fom_evaluation(problem, res.U)
     histories, fom_costs, y_norms, u_norms = {}, {}, {}, {}
     for method in methods:
         by_order = {}
         for r in orders:
-            k = members.index((method, r))
+            k = batch.index(method, r)
             by_order[str(r)] = {
                 "rom_cost": float(res.cost[k]), "fom_cost": float(J_fom[k]),
                 "iterations": int(res.iterations[k]), "converged": bool(res.converged[k]),
                 "status": res.statuses()[k].name.lower(),
             }
-        k = members.index((method, int(cfg.rom.order)))
+        k = batch.index(method, cfg.rom.order)
         main = by_order[str(cfg.rom.order)]
         results[method] = {**main, "order": int(cfg.rom.order), "wall_time_s": res.wall_time,
                            "reduction_time_s": red_times[method],
@@ -179,4 +166,62 @@ def closed_loop(cfg: DictConfig, out: Outputs, problem, tag: str = "closed_loop"
                f"fig4_8_output_norm{suffix}")
     out.figure(plotting.plot_norms(problem.times[:-1], u_norms, ylabel="||u(t)||₂",
                                    title="Controls (Fig. 4.9)"), f"fig4_9_control_norm{suffix}")
+    return results
+
+
+def _start(cfg: DictConfig, out_dir):
+    dtype = setup(cfg)
+    return Outputs(cfg, out_dir), build_problem(cfg.system, dtype)
+
+
+def run_hsv(cfg: DictConfig, out_dir) -> dict:
+    """Fig. 4.3 on its own."""
+    out, problem = _start(cfg, out_dir)
+    results = hankel_values(cfg, out, problem)
+    out.finish(results, {"bt_sigma2_over_sigma1": float(results["bt"]["normalized"][1])})
+    return results
+
+
+def run_open_loop(cfg: DictConfig, out_dir) -> dict:
+    """Figs. 4.4-4.6 on their own; results.json key "errors"."""
+    out, problem = _start(cfg, out_dir)
+    results = open_loop(cfg, out, problem)
+    metrics = {f"{m}_error_r{r}": e for m, by in results["errors"].items() for r, e in by.items()
+               if int(r) == cfg.open_loop.figure_order}
+    out.finish(results, metrics)
+    return results
+
+
+def run_closed_loop(cfg: DictConfig, out_dir) -> dict:
+    """Figs. 4.7-4.9 and the cost table; results.json keys "bt", "lqgbt", "fom_ilqr"."""
+    out, problem = _start(cfg, out_dir)
+    results = closed_loop(cfg, out, problem)
+    metrics = {f"{m}_{k}": results[m][k] for m in ("bt", "lqgbt") if m in results
+               for k in ("rom_cost", "fom_cost", "iterations")}
+    if "fom_ilqr" in results:
+        metrics["fom_ilqr_cost"] = results["fom_ilqr"]["cost"]
+    out.finish(results, metrics)
+    return results
+
+
+def run_main(cfg: DictConfig, out_dir) -> dict:
+    """The main job: every Burgers result of Sec. 4.3, the thesis-linearization ablation and
+    the reproduction table (reproduction.md)."""
+    start = time.perf_counter()
+    out, problem = _start(cfg, out_dir)
+    results = {"hsv": hankel_values(cfg, out, problem), "open_loop": open_loop(cfg, out, problem)}
+    closed_cfg = OmegaConf.merge(cfg, {"rom": {"orders": []}})
+    results["closed_loop"] = closed_loop(closed_cfg, out, problem)
+    ablation = OmegaConf.merge(closed_cfg, {"solver": {"linearization": "thesis"},
+                                            "closed_loop": {"fom_baseline": False}})
+    results["thesis_linearization"] = closed_loop(ablation, out, problem,
+                                                  tag="thesis_linearization")
+    results["wall_time_s"] = time.perf_counter() - start
+    table = reproduction_table(results)
+    (out.dir / "reproduction.md").write_text(table)
+    log.info("reproduction table (%s):\n%s", out.dir / "reproduction.md", table)
+    cl = results["closed_loop"]
+    out.finish(results, {"bt_fom_cost": cl["bt"]["fom_cost"],
+                         "lqgbt_fom_cost": cl["lqgbt"]["fom_cost"],
+                         "wall_time_s": results["wall_time_s"]})
     return results

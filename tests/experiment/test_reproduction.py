@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from tests.test_experiments import run_app
+from tests.experiment.helpers import run_app
 
 MEASURED = {  # consistent linearization, r = 5
     "bt": {"rom_cost": 26.1855, "fom_cost": 95.62, "iterations": 3},
@@ -17,7 +17,7 @@ MEASURED = {  # consistent linearization, r = 5
 
 
 @pytest.mark.slow
-@pytest.mark.subprocess
+@pytest.mark.app
 def test_full_burgers_reproduction(tmp_path):
     run_app("burgers", f"hydra.run.dir={tmp_path}")
     res = json.loads((tmp_path / "results.json").read_text())

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import math
 
-METHOD_NAMES = {"bt": "BT", "lqgbt": "LQG-BT"}
+from torch_ilqr.experiment.builders import METHOD_NAMES
+from torch_ilqr.experiment.tables import format_value
+
 # Section 4.3.3 (r = 5, tol 3e-5) and the qualitative claims of 4.3.1-4.3.3.
 THESIS = {
     "bt": {"rom_cost": 77.3, "fom_cost": 165.7, "iterations": 168},
@@ -89,12 +91,6 @@ def _increases(history) -> str:
     return f"{ups} (min {h[i]:.4g} at iteration {i}, final {h[-1]:.4g})"
 
 
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return f"{v:.4g}" if math.isfinite(v) else str(v)
-    return str(v)
-
-
 def reproduction_table(results: dict) -> str:
     """Markdown: the published numbers, ours with both linearizations, and the claims."""
     cl, ab = results["closed_loop"], results.get("thesis_linearization")
@@ -103,8 +99,8 @@ def reproduction_table(results: dict) -> str:
     for m, label in METHOD_NAMES.items():
         for key, what in (("rom_cost", "ROM cost J(x_r, u_r)"), ("fom_cost", "FOM cost J(x, u_r)"),
                           ("iterations", "iLQR iterations")):
-            ours = _fmt(cl[m][key])
-            abl = _fmt(ab[m][key]) if ab else "–"
+            ours = format_value(cl[m][key])
+            abl = format_value(ab[m][key]) if ab else "–"
             lines.append(f"| {label} {what} | {THESIS[m][key]} | {ours} | {abl} |")
     if "fom_ilqr" in cl:
         f = cl["fom_ilqr"]

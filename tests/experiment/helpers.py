@@ -1,0 +1,68 @@
+"""Running the Hydra apps in tests: compose a config, run an app in-process or in a subprocess,
+read TensorBoard scalars back."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+from hydra import compose, initialize_config_dir
+
+from torch_ilqr.experiment.config import register_configs
+
+REPO = Path(__file__).resolve().parents[2]
+CONF = REPO / "conf"
+register_configs()
+
+# app -> the kit function its experiments/ script runs
+RUNS = {"burgers": "burgers:run_main", "burgers_hsv": "burgers:run_hsv",
+        "burgers_open_loop": "burgers:run_open_loop",
+        "burgers_closed_loop": "burgers:run_closed_loop", "pendulum": "lowdim:run_pendulum",
+        "two_link_arm": "lowdim:run_two_link_arm", "burgers_feedback": "feedback:run",
+        "burgers_robustness": "robustness:run", "coarse_to_fine": "coarse_to_fine:run",
+        "scaling": "scaling.app:run"}
+
+
+def compose_app(name, overrides=()):
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
+        return compose(name, overrides=list(overrides))
+
+
+def app_run(app: str):
+    module, fn = RUNS[app].split(":")
+    return getattr(importlib.import_module(f"torch_ilqr.experiment.{module}"), fn)
+
+
+def run_in_process(app: str, tmp_path, *overrides) -> dict:
+    """compose + the app's run(cfg, out_dir), without Hydra's job machinery or a new Python."""
+    threads, dtype = torch.get_num_threads(), torch.get_default_dtype()
+    try:
+        app_run(app)(compose_app(app, list(overrides)), tmp_path)
+    finally:  # the app's setup() set its own
+        torch.set_num_threads(threads)
+        torch.set_default_dtype(dtype)
+    return json.loads((Path(tmp_path) / "results.json").read_text())
+
+
+def run_app(app, *overrides, multirun=False, check=True):
+    """experiments/<app>.py in a subprocess (Hydra's job machinery included)."""
+    env = dict(os.environ, HYDRA_FULL_ERROR="1")
+    cmd = [sys.executable, str(REPO / "experiments" / f"{app}.py")]
+    cmd += (["-m"] if multirun else []) + list(overrides)
+    proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{app} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    return proc
+
+
+def read_scalars(tb_dir: Path, tag: str) -> list[float]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    ea = EventAccumulator(str(tb_dir), size_guidance={"scalars": 0})
+    ea.Reload()
+    return [e.value for e in ea.Scalars(tag)]

@@ -1,0 +1,55 @@
+"""problems: regrid keeps the cost comparable, balance is the reduction of (A, B, C), and the
+least-squares restriction is the Q-orthogonal projection onto range(V)."""
+
+import pytest
+import torch
+
+import torch_ilqr as ti
+
+
+def test_regrid_keeps_the_riemann_sum_cost_comparable():
+    fine = ti.problems.burgers(n=12, m=3, horizon=40, dt=0.05)
+    coarse = fine.regrid(10)
+    assert (coarse.horizon, coarse.dt) == (10, 0.2) and coarse.dynamics.dt == 0.2
+    assert coarse.dynamics.method == fine.dynamics.method
+    torch.testing.assert_close(coarse.cost.Q, 4.0 * fine.cost.Q, rtol=0, atol=0)
+    torch.testing.assert_close(coarse.cost.R, 4.0 * fine.cost.R, rtol=0, atol=0)
+    torch.testing.assert_close(coarse.cost.Qf, fine.cost.Qf, rtol=0, atol=0)
+    U = 0.01 * torch.ones(1, 40, 3)  # constant controls: the two sums of u'Ru agree exactly
+    torch.testing.assert_close(coarse.cost.running(torch.zeros(1, 10, 12), U[:, :10]).sum(),
+                               fine.cost.running(torch.zeros(1, 40, 12), U).sum(),
+                               rtol=1e-14, atol=0)
+    with pytest.raises(ValueError, match="N must be"):
+        fine.regrid(0)
+
+
+def test_balance_is_the_balanced_truncation_of_the_linear_part():
+    problem = ti.problems.burgers(n=16, m=2, horizon=5)
+    proj = ti.problems.balance(problem, "bt", 3)
+    ref = ti.reduction.balanced_truncation(problem.system.A, problem.system.B,
+                                           problem.system.C, 3)
+    torch.testing.assert_close(torch.as_tensor(proj.singular_values),
+                               torch.as_tensor(ref.singular_values), rtol=1e-12, atol=0)
+    lq = ti.problems.balance(problem, "lqgbt", 3)
+    ref = ti.reduction.lqg_balanced_truncation(problem.system.A, problem.system.B,
+                                               problem.system.C, 3, R=problem.cost.R)
+    torch.testing.assert_close(torch.as_tensor(lq.singular_values),
+                               torch.as_tensor(ref.singular_values), rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="method must be one of"):
+        ti.problems.balance(problem, "pod", 3)
+
+
+def test_least_squares_restriction_is_the_Q_projection_onto_the_basis():
+    problem = ti.problems.burgers(n=16, m=2, horizon=5)
+    rom = ti.problems.reduce(problem, ti.problems.balance(problem, "bt", 3))
+    g = torch.Generator().manual_seed(1)
+    Q = torch.diag(torch.rand(16, generator=g) + 0.5)
+    x = torch.randn(4, 16, generator=g)
+    z = ti.problems.restriction(rom, Q, "least_squares")(x)
+    V = rom.system.V
+    # normal equations of min_z ||x - V z||_Q: Vᵀ Q (x - V z) = 0
+    torch.testing.assert_close((x - z @ V.mT) @ Q @ V, torch.zeros(4, 3), rtol=0, atol=1e-12)
+    torch.testing.assert_close(ti.problems.restriction(rom, Q, "galerkin")(x), x @ rom.system.W,
+                               rtol=0, atol=0)
+    with pytest.raises(ValueError, match="kind must be one of"):
+        ti.problems.restriction(rom, Q, "nearest")

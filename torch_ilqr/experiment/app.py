@@ -1,0 +1,51 @@
+"""Running a Hydra app: seeding and dtype at the start of a job, and the job wrapper.
+
+An app module defines ``run(cfg, out_dir) -> dict`` (callable from tests with any folder);
+its script in ``experiments/`` is a ``@hydra.main`` function that calls ``run_job(cfg, run)``.
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+from torch_ilqr.experiment.config import register_configs
+from torch_ilqr.experiment.outputs import save_results
+
+log = logging.getLogger("torch_ilqr.experiments")
+register_configs()
+
+DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+
+def setup(cfg: DictConfig) -> torch.dtype:
+    """Seed every RNG and fix dtype/threads at the start of a job (joblib reuses workers)."""
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)  # noqa: NPY002 - the global RNG other code may draw from
+    random.seed(cfg.seed)
+    if cfg.dtype not in DTYPES:
+        raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {cfg.dtype!r}")
+    torch.set_default_dtype(DTYPES[cfg.dtype])
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    return DTYPES[cfg.dtype]
+
+
+def run_job(cfg: DictConfig, run: Callable[[DictConfig, Path], dict]) -> dict:
+    """``run(cfg, <Hydra's output dir>)``; a failing job leaves results.json with its error."""
+    from hydra.core.hydra_config import HydraConfig
+
+    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        return run(cfg, out_dir)
+    except Exception as exc:
+        save_results(out_dir, {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
+                               "traceback": traceback.format_exc()})
+        raise

@@ -1,0 +1,131 @@
+"""From config to library objects: problems, solvers, ROM batches.
+
+Shapes: n FOM states, r ROM order, m controls, N horizon, K members of a ROM batch.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from dataclasses import dataclass
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+import torch_ilqr as ti
+from torch_ilqr.experiment.outputs import timed
+
+log = logging.getLogger("torch_ilqr.experiments")
+
+FACTORIES = {"pendulum": ti.problems.pendulum, "two_link_arm": ti.problems.two_link_arm,
+             "burgers": ti.problems.burgers}
+ROM_METHODS = ("bt", "lqgbt")
+METHOD_NAMES = {"bt": "BT", "lqgbt": "LQG-BT"}
+
+
+def build_problem(system_cfg: DictConfig, dtype: torch.dtype) -> ti.problems.Problem:
+    """The Problem named by ``system.name`` with every other key as its argument."""
+    kwargs = OmegaConf.to_container(system_cfg, resolve=True)
+    name = kwargs.pop("name")
+    if name not in FACTORIES:
+        raise ValueError(f"system.name must be one of {sorted(FACTORIES)}, got {name!r}")
+    return FACTORIES[name](dtype=dtype, **kwargs)
+
+
+class ThesisLinearization(ti.DiscreteDynamics):
+    """Ablation, not library: step as the wrapped dynamics, but linearize as
+    A_k = I + dt f_x(x_k, u_k), B_k = f_u (= B): dt is left out of B_k, as the published
+    Burgers numbers suggest the thesis did."""
+
+    def __init__(self, inner: ti.dynamics.DiscretizedSystem):
+        super().__init__(state_dim=inner.state_dim, control_dim=inner.control_dim)
+        self.inner = inner
+
+    def step(self, x, u):
+        return self.inner.step(x, u)
+
+    def step_jacobians(self, x, u, x_next=None):
+        fx, fu = self.inner.system.jacobians(x, u)
+        eye = torch.eye(self.state_dim, dtype=x.dtype, device=x.device)
+        return eye + self.inner.dt * fx, fu
+
+    def select(self, idx):
+        return ThesisLinearization(self.inner.select(idx))
+
+
+def dynamics_for(problem: ti.problems.Problem, solver_cfg: DictConfig) -> ti.DiscreteDynamics:
+    """The problem's dynamics, or the thesis-linearization ablation (solver.linearization)."""
+    if solver_cfg.linearization == "consistent":
+        return problem.dynamics
+    if solver_cfg.linearization == "thesis":
+        return ThesisLinearization(problem.dynamics)
+    raise ValueError(f"solver.linearization must be 'consistent' or 'thesis', got "
+                     f"{solver_cfg.linearization!r}")
+
+
+def make_solver(problem, solver_cfg: DictConfig, logger=None, **overrides) -> ti.ILQR:
+    """``ti.ILQR`` from the solver group; ``overrides`` replace single options."""
+    options = dict(tol=solver_cfg.tol, max_iter=solver_cfg.max_iter,
+                   line_search=solver_cfg.line_search, regularization=solver_cfg.regularization,
+                   progress=solver_cfg.progress and sys.stderr.isatty())
+    options.update(overrides)
+    return ti.ILQR(dynamics_for(problem, solver_cfg), problem.cost, logger=logger, **options)
+
+
+def solve(problem, cfg: DictConfig, logger=None, **overrides) -> ti.ILQRResult:
+    """iLQR from zero controls, or multi-start when ``solver.num_starts > 0``."""
+    solver = make_solver(problem, cfg.solver, logger, **overrides)
+    U0 = problem.zero_controls()
+    if cfg.solver.num_starts > 0:
+        g = torch.Generator().manual_seed(cfg.seed)
+        best, index, batch = ti.multistart(solver, problem.x0, U0, cfg.solver.num_starts,
+                                           scale=cfg.solver.start_scale, generator=g)
+        log.info("multi-start: best of %d is start %d (cost %.6g)", batch.cost.numel(), index,
+                 float(best.cost))
+        return best
+    return solver.solve(problem.x0, U0)
+
+
+def methods_of(cfg: DictConfig) -> list[str]:
+    """rom.method as a list: "both" is ["bt", "lqgbt"]."""
+    method = cfg.rom.method
+    if method == "both":
+        return list(ROM_METHODS)
+    if method not in ROM_METHODS:
+        raise ValueError(f"rom.method must be bt, lqgbt or both for this app, got {method!r}")
+    return [method]
+
+
+def projection(problem, method: str, order: int) -> tuple[ti.reduction.Projection, float]:
+    """``ti.problems.balance(problem, method, order)`` and its seconds."""
+    return timed(ti.problems.balance, problem, method, order)
+
+
+@dataclass
+class RomBatch:
+    """ROMs of every (method, order) pair as one problem (member k = members[k]).
+
+    problem: the ROM problem, a zero-padded batch (``StackedQuadraticSystem``) unless it was
+    built from a single pair with ``stack=False``.  reduction_s: seconds per method.
+    """
+
+    problem: ti.problems.Problem
+    members: list[tuple[str, int]]
+    reduction_s: dict[str, float]
+
+    def index(self, method: str, order: int) -> int:
+        return self.members.index((method, int(order)))
+
+
+def rom_batch(problem, methods, orders, *, stack: bool = True) -> RomBatch:
+    """One balancing per method at max(orders), truncated to every order, reduced as one
+    batch (one ROM when ``stack`` is False and there is a single pair)."""
+    orders = [int(r) for r in orders]
+    projs, members, seconds = [], [], {}
+    for method in methods:
+        proj, seconds[method] = projection(problem, method, max(orders))
+        projs += [proj.truncate(r) for r in orders]
+        members += [(method, r) for r in orders]
+    single = not stack and len(projs) == 1
+    rom = ti.problems.reduce(problem, projs[0] if single else projs)
+    return RomBatch(rom, members, seconds)

@@ -1,0 +1,1 @@
+"""The scaling study: time and memory of iLQR and reduce-then-solve against n, N and B."""
