@@ -1,0 +1,392 @@
+"""Sparse descriptor-form quadratic systems, E xdot = A x + N(x, x) + F u, y = C x.
+
+For periodic 1-D finite-element models (Burgers): E and A are cyclic tridiagonal, N is a
+periodic 3-point stencil bilinear form, so every operation here costs O(n) per sample and no
+n x n array is ever formed.  Shapes: n state, m control, p output; x (..., n), u (..., m).
+
+Building blocks:
+  ``CyclicTridiagonal``: a batch of periodic tridiagonal matrices as their 3 diagonals
+      (..., 3, n), with products, transposes, dense/scipy exports and O(n) solves (LAPACK
+      ``gtsv`` per member plus a Sherman–Morrison correction for the two periodic corners).
+  ``CyclicFactor``: one such matrix factored once (``gttrf``), for repeated mass solves.
+  ``SparseMatrix``: a (p, n) matrix from its nonzeros, for sparse output maps.
+  ``DescriptorQuadraticSystem``: the model, with ``rhs``, ``apply_mass_inverse``, ``forward``
+      (= E⁻¹ rhs, so explicit Euler/RK4 work through the ControlSystem interface) and the
+      hooks that ``DiscretizedSystem`` uses for O(n) backward-Euler steps
+      (``descriptor_form``, ``mass_matrix``, ``rhs_jacobian``).
+
+The LAPACK solves run in numpy on the CPU (tensors on another device are copied there and
+back).  A Python loop over batch members beats a vectorised cyclic Thomas sweep in torch here:
+the sweep is sequential in n, i.e. n small torch ops per solve (measured in
+``benchmarks/bench_sparse_fom.py``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import torch
+from torch import Tensor, nn
+
+from torch_ilqr._validation import as_tensor, check_finite, check_shape
+from torch_ilqr.systems.base import ControlSystem
+
+LOWER, DIAG, UPPER = 0, 1, 2
+
+
+def _neighbour_views(x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """(x_{i-1}, x_i, x_{i+1}) (..., n) each, periodic, from one padded copy of x."""
+    xp = torch.cat([x[..., -1:], x, x[..., :1]], dim=-1)
+    n = x.shape[-1]
+    return xp[..., :n], x, xp[..., 2:]
+
+
+def _to_numpy(t: Tensor) -> np.ndarray:
+    return t.detach().cpu().numpy()
+
+
+def _corner_split(diagonals: np.ndarray):
+    """Sherman–Morrison split of one cyclic tridiagonal matrix (3, n): T_cyc = T + w vᵀ.
+
+    T is tridiagonal (no corners) with T[0, 0] -= γ and T[n-1, n-1] -= α β / γ, where
+    β = T_cyc[0, n-1], α = T_cyc[n-1, 0], γ = -T_cyc[0, 0] (or -1 if that is 0);
+    w = γ e_0 + α e_{n-1}, v = e_0 + (β / γ) e_{n-1}.  Returns (dl, d, du, w, ratio = β / γ).
+    """
+    lower, diag, upper = diagonals
+    beta, alpha = lower[0], upper[-1]
+    gamma = -diag[0] if diag[0] != 0 else -1.0
+    d = diag.copy()
+    d[0] -= gamma
+    d[-1] -= alpha * beta / gamma
+    w = np.zeros_like(diag)
+    w[0], w[-1] = gamma, alpha
+    return lower[1:].copy(), d, upper[:-1].copy(), w, beta / gamma
+
+
+def _woodbury(sol: np.ndarray, ratio) -> np.ndarray:
+    """x = y - z (vᵀy) / (1 + vᵀz) from sol = [y | z] (n, k+1) = T⁻¹ [b | w]."""
+    y, z = sol[:, :-1], sol[:, -1:]
+    vy = y[0] + ratio * y[-1]
+    vz = z[0, 0] + ratio * z[-1, 0]
+    return y - z * (vy / (1.0 + vz))
+
+
+def _solve_one(diagonals: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """T_cyc⁻¹ rhs for one matrix (3, n) and rhs (n, k); NaN if T_cyc is singular."""
+    dl, d, du, w, ratio = _corner_split(diagonals)
+    (gtsv,) = scipy.linalg.get_lapack_funcs(("gtsv",), (d, rhs))
+    b = np.concatenate([rhs, w[:, None]], axis=1)
+    *_, sol, info = gtsv(dl, d, du, b, overwrite_dl=1, overwrite_d=1, overwrite_du=1,
+                         overwrite_b=1)
+    if info != 0:
+        return np.full_like(rhs, np.nan)
+    return _woodbury(sol, ratio)
+
+
+class CyclicTridiagonal:
+    """A batch of periodic tridiagonal matrices T, (T v)_i = l_i v_{i-1} + d_i v_i + u_i v_{i+1}.
+
+    ``diagonals`` (..., 3, n) holds [l, d, u] (indices mod n, so l_0 is T[0, n-1] and u_{n-1}
+    is T[n-1, 0]); the leading dims are the batch (none for a single matrix).  n >= 3.
+    """
+
+    def __init__(self, diagonals: Tensor):
+        if diagonals.ndim < 2 or diagonals.shape[-2] != 3 or diagonals.shape[-1] < 3:
+            raise ValueError(f"diagonals must have shape (..., 3, n) with n >= 3, got "
+                             f"{tuple(diagonals.shape)}")
+        self.diagonals = diagonals
+
+    @property
+    def n(self) -> int:
+        return self.diagonals.shape[-1]
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.diagonals.shape[:-2]
+
+    def __add__(self, other: CyclicTridiagonal) -> CyclicTridiagonal:
+        return CyclicTridiagonal(self.diagonals + other.diagonals)
+
+    def __sub__(self, other: CyclicTridiagonal) -> CyclicTridiagonal:
+        return CyclicTridiagonal(self.diagonals - other.diagonals)
+
+    def __mul__(self, scale: float) -> CyclicTridiagonal:
+        return CyclicTridiagonal(self.diagonals * scale)
+
+    __rmul__ = __mul__
+
+    def matvec(self, v: Tensor) -> Tensor:
+        """T v (..., n); v (..., n) broadcasts against the batch."""
+        prev, here, nxt = _neighbour_views(v)
+        lo, d, up = self.diagonals.unbind(-2)
+        return lo * prev + d * here + up * nxt
+
+    def transpose(self) -> CyclicTridiagonal:
+        """Tᵀ: its l_i = u_{i-1}, u_i = l_{i+1}."""
+        lo, d, up = self.diagonals.unbind(-2)
+        return CyclicTridiagonal(torch.stack(
+            [torch.roll(up, 1, dims=-1), d, torch.roll(lo, -1, dims=-1)], dim=-2))
+
+    def dense(self) -> Tensor:
+        """T (..., n, n); O(n²) memory, for tests and small n."""
+        n = self.n
+        i = torch.arange(n, device=self.diagonals.device)
+        out = self.diagonals.new_zeros(*self.batch_shape, n, n)
+        for k, s in enumerate((-1, 0, 1)):
+            out[..., i, (i + s) % n] = self.diagonals[..., k, :]
+        return out
+
+    def to_scipy(self) -> scipy.sparse.csr_matrix:
+        """The single (unbatched) matrix as scipy CSR (n, n), O(n)."""
+        if self.batch_shape:
+            raise ValueError(f"to_scipy needs one matrix, got batch shape {tuple(self.batch_shape)}")
+        n = self.n
+        lo, d, up = _to_numpy(self.diagonals)
+        i = np.arange(n)
+        rows = np.concatenate([i, i, i])
+        cols = np.concatenate([(i - 1) % n, i, (i + 1) % n])
+        return scipy.sparse.csr_matrix((np.concatenate([lo, d, up]), (rows, cols)), shape=(n, n))
+
+    def solve(self, rhs: Tensor) -> Tensor:
+        """T⁻¹ rhs (*batch, n, k) for rhs (*batch, n, k), or (n, k) shared by every member
+        (never expanded).  A singular member gives NaN.  O(n k) per member."""
+        n, batch = self.n, tuple(self.batch_shape)
+        shared = rhs.ndim == 2
+        if rhs.shape[-2] != n or not (shared or tuple(rhs.shape[:-2]) == batch):
+            raise ValueError(f"rhs must have shape (*{batch}, {n}, k) or ({n}, k), got "
+                             f"{tuple(rhs.shape)}")
+        D = _to_numpy(self.diagonals).reshape(-1, 3, n)
+        R = _to_numpy(rhs).reshape(-1, n, rhs.shape[-1])
+        out = np.empty((D.shape[0], n, rhs.shape[-1]), dtype=R.dtype)
+        for b in range(D.shape[0]):
+            out[b] = _solve_one(D[b], R[0 if shared else b])
+        return torch.from_numpy(out).reshape(*batch, n, rhs.shape[-1]).to(rhs.device)
+
+    def solve_vec(self, b: Tensor) -> Tensor:
+        """T⁻¹ b for b (*batch, n)."""
+        return self.solve(b.unsqueeze(-1)).squeeze(-1)
+
+
+class CyclicFactor:
+    """One cyclic tridiagonal matrix (3, n) factored once (LAPACK gttrf) for repeated solves."""
+
+    def __init__(self, diagonals: np.ndarray):
+        dl, d, du, w, self._ratio = _corner_split(np.asarray(diagonals, dtype=np.float64))
+        gttrf, self._gttrs = scipy.linalg.get_lapack_funcs(("gttrf", "gttrs"), (d,))
+        *self._lu, info = gttrf(dl, d, du)
+        if info != 0:
+            raise ValueError("the matrix to factor is singular")
+        self._z = self._raw(w[:, None])
+
+    def _raw(self, b: np.ndarray) -> np.ndarray:
+        x, info = self._gttrs(*self._lu, b)
+        assert info == 0
+        return x
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """T_cyc⁻¹ b for b (n, k) float64."""
+        return _woodbury(np.concatenate([self._raw(b), self._z], axis=1), self._ratio)
+
+
+class SparseMatrix(nn.Module):
+    """A (p, n) matrix from its nonzeros: ``rows``, ``cols`` (nnz,) long, ``values`` (nnz,)."""
+
+    def __init__(self, rows: Tensor, cols: Tensor, values: Tensor, shape: tuple[int, int]):
+        super().__init__()
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.register_buffer("rows", rows.long())
+        self.register_buffer("cols", cols.long())
+        self.register_buffer("values", values)
+
+    @classmethod
+    def from_scipy(cls, S, *, dtype=torch.float64, device=None) -> SparseMatrix:
+        S = scipy.sparse.coo_matrix(S)
+        if not np.isfinite(S.data).all():
+            raise ValueError("C must have finite entries")
+        return cls(*(torch.as_tensor(a, device=device) for a in (S.row, S.col)),
+                   torch.as_tensor(S.data, dtype=dtype, device=device), S.shape)
+
+    def matvec(self, x: Tensor) -> Tensor:
+        """S x (..., p) from x (..., n)."""
+        prod = self.values * x.index_select(-1, self.cols)
+        return x.new_zeros(*x.shape[:-1], self.shape[0]).index_add_(-1, self.rows, prod)
+
+    def dense(self) -> Tensor:
+        out = self.values.new_zeros(self.shape)
+        return out.index_put_((self.rows, self.cols), self.values, accumulate=True)
+
+    def to_scipy(self) -> scipy.sparse.csr_matrix:
+        return scipy.sparse.csr_matrix(
+            (_to_numpy(self.values), (_to_numpy(self.rows), _to_numpy(self.cols))), self.shape)
+
+    def extra_repr(self) -> str:
+        return f"shape={self.shape}, nnz={self.values.numel()}"
+
+
+def _diagonals(value, name: str, n: int | None, dtype, device) -> Tensor:
+    t = as_tensor(value, name, dtype=dtype, device=device)
+    check_shape(t, name, (3, n))
+    check_finite(t, name)
+    if t.shape[1] < 3:
+        raise ValueError(f"{name} must have shape (3, n) with n >= 3, got {tuple(t.shape)}")
+    return t
+
+
+class DescriptorQuadraticSystem(ControlSystem):
+    """E xdot = A x + N(x, x) + F u,  y = C x, all operations O(n) per sample.
+
+    Args:
+        E_diagonals, A_diagonals: (3, n) cyclic diagonals [l, d, u] of E (invertible) and A
+            (see ``CyclicTridiagonal``).
+        stencil: T (3, 3), N(x, y)_i = Σ_{s,t ∈ {-1,0,1}} T[s+1, t+1] x_{i+s} y_{i+t} (mod n).
+        F: (n, m) dense input matrix.
+        C: None (the identity, kept implicit: no n x n buffer), a dense (p, n) array/tensor or
+            a scipy.sparse (p, n) matrix (stored as a ``SparseMatrix``).
+
+    Attributes: buffers ``E_diagonals``, ``A_diagonals`` (3, n), ``stencil`` (3, 3), ``F``
+    (n, m); ``C_matrix`` (a (p, n) buffer, a SparseMatrix, or None); properties ``E`` and
+    ``A_sparse`` (scipy CSR (n, n), built in O(n) on access) and ``output_dim``.
+    """
+
+    analytic_jacobians = True
+    is_descriptor = True
+
+    def __init__(self, E_diagonals, A_diagonals, stencil, F, C=None, *, dtype=torch.float64,
+                 device=None):
+        E = _diagonals(E_diagonals, "E_diagonals", None, dtype, device)
+        n = E.shape[1]
+        A = _diagonals(A_diagonals, "A_diagonals", n, dtype, device)
+        T = as_tensor(stencil, "stencil", dtype=dtype, device=device)
+        check_shape(T, "stencil", (3, 3))
+        check_finite(T, "stencil")
+        F = as_tensor(F, "F", dtype=dtype, device=device)
+        check_shape(F, "F", (n, None))
+        check_finite(F, "F")
+        super().__init__(n, F.shape[1])
+        for name, value in (("E_diagonals", E), ("A_diagonals", A), ("stencil", T), ("F", F)):
+            self.register_buffer(name, value)
+        self._set_output(C)
+        self._mass_factor = None  # (CyclicFactor, version key), built on the first mass solve
+
+    def _set_output(self, C) -> None:
+        n = self.state_dim
+        self.C_matrix = None
+        if C is None:
+            self.output_dim = n
+        elif scipy.sparse.issparse(C):
+            if C.shape[1] != n:
+                raise ValueError(f"C must have shape (p, {n}), got {C.shape}")
+            self.C_matrix = SparseMatrix.from_scipy(C, dtype=self.F.dtype, device=self.F.device)
+            self.output_dim = C.shape[0]
+        else:
+            C = as_tensor(C, "C", dtype=self.F.dtype, device=self.F.device)
+            check_shape(C, "C", (None, n))
+            check_finite(C, "C")
+            self.register_buffer("C_matrix", C)
+            self.output_dim = C.shape[0]
+
+    # -- sparse exports ------------------------------------------------------------------
+    @property
+    def mass_matrix(self) -> CyclicTridiagonal:
+        return CyclicTridiagonal(self.E_diagonals)
+
+    @property
+    def linear_part(self) -> CyclicTridiagonal:
+        return CyclicTridiagonal(self.A_diagonals)
+
+    @property
+    def E(self) -> scipy.sparse.csr_matrix:
+        """E as scipy CSR (n, n)."""
+        return self.mass_matrix.to_scipy()
+
+    @property
+    def A_sparse(self) -> scipy.sparse.csr_matrix:
+        """A (of the descriptor form, not E⁻¹A) as scipy CSR (n, n)."""
+        return self.linear_part.to_scipy()
+
+    def descriptor_form(self) -> DescriptorQuadraticSystem:
+        """The hook ``DiscretizedSystem`` looks for: the descriptor model to step (self)."""
+        return self
+
+    # -- evaluation ----------------------------------------------------------------------
+    def check_input(self, t: Tensor, name: str, dim: int) -> None:
+        if t.ndim < 1 or t.shape[-1] != dim:
+            raise ValueError(f"{name} must have shape (..., {dim}), got {tuple(t.shape)}")
+        if t.dtype != self.F.dtype or t.device != self.F.device:
+            raise ValueError(
+                f"{name} is {t.dtype} on {t.device} but the system is {self.F.dtype} on "
+                f"{self.F.device}; convert {name} or call system.to(...)")
+
+    def stencil_form(self, x: Tensor) -> Tensor:
+        """N(x, x) (..., n)."""
+        X = _neighbour_views(x)
+        T = self.stencil
+        out = 0
+        for s in range(3):
+            inner = T[s, 0] * X[0] + T[s, 1] * X[1] + T[s, 2] * X[2]
+            out = out + X[s] * inner
+        return out
+
+    def stencil_jacobian(self, x: Tensor) -> CyclicTridiagonal:
+        """∂N(x, x)/∂x (..., 3, n): row i has d_s[i] = Σ_t (T + Tᵀ)[s, t] x_{i+t} at column i+s."""
+        X = _neighbour_views(x)
+        S = self.stencil + self.stencil.mT
+        return CyclicTridiagonal(torch.stack(
+            [S[s, 0] * X[0] + S[s, 1] * X[1] + S[s, 2] * X[2] for s in range(3)], dim=-2))
+
+    def rhs_jacobian(self, x: Tensor) -> CyclicTridiagonal:
+        """∂(A x + N(x, x))/∂x = A + J_N(x), (..., 3, n)."""
+        return self.linear_part + self.stencil_jacobian(x)
+
+    def rhs(self, x: Tensor, u: Tensor) -> Tensor:
+        """A x + N(x, x) + F u (..., n) from x (..., n), u (..., m); leading dims broadcast."""
+        self.check_input(x, "x", self.state_dim)
+        self.check_input(u, "u", self.control_dim)
+        return self.linear_part.matvec(x) + self.stencil_form(x) + u @ self.F.mT
+
+    def apply_mass_inverse(self, v: Tensor) -> Tensor:
+        """E⁻¹ v (..., n) for v (..., n): one cyclic tridiagonal solve with all samples as
+        right-hand sides, E factored once and cached.  O(n) per sample."""
+        flat = _to_numpy(v.reshape(-1, self.state_dim)).T  # (n, batch)
+        out = self._mass().solve(np.asarray(flat, dtype=np.float64))
+        return torch.from_numpy(np.ascontiguousarray(out.T)).to(v).reshape(v.shape)
+
+    def apply_mass_inverse_columns(self, V: Tensor) -> Tensor:
+        """E⁻¹ V (n, k) for V (n, k)."""
+        return self.apply_mass_inverse(V.mT.contiguous()).mT
+
+    def _mass(self) -> CyclicFactor:
+        key = (self.E_diagonals.data_ptr(), self.E_diagonals._version, self.E_diagonals.dtype)
+        if self._mass_factor is None or self._mass_factor[1] != key:
+            self._mass_factor = (CyclicFactor(_to_numpy(self.E_diagonals.double())), key)
+        return self._mass_factor[0]
+
+    def forward(self, x: Tensor, u: Tensor) -> Tensor:
+        """xdot = E⁻¹ (A x + N(x, x) + F u) (..., n)."""
+        r = self.rhs(x, u)
+        return self.apply_mass_inverse(r)
+
+    def jacobians(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """f_x = E⁻¹ (A + J_N(x)) (..., n, n) and f_u = E⁻¹ F (..., n, m), dense: O(n²) each,
+        by banded solves (for moderate n; large-n code uses ``rhs_jacobian``)."""
+        self.check_input(x, "x", self.state_dim)
+        self.check_input(u, "u", self.control_dim)
+        lead = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        J = self.rhs_jacobian(x).dense()
+        fx = self.apply_mass_inverse(J.mT.contiguous()).mT
+        fu = self.apply_mass_inverse_columns(self.F)
+        n, m = self.state_dim, self.control_dim
+        return fx.expand(*lead, n, n), fu.expand(*lead, n, m)
+
+    def output(self, x: Tensor) -> Tensor:
+        """y = C x (..., p)."""
+        self.check_input(x, "x", self.state_dim)
+        if self.C_matrix is None:
+            return x
+        if isinstance(self.C_matrix, SparseMatrix):
+            return self.C_matrix.matvec(x)
+        return x @ self.C_matrix.mT
+
+    def extra_repr(self) -> str:
+        return f"{super().extra_repr()}, output_dim={self.output_dim}"
