@@ -117,6 +117,13 @@ class DiscretizedSystem(DiscreteDynamics):
     dx⁺/dx = (I − dt f_x(x⁺, u))⁻¹, dx⁺/du = (I − dt f_x(x⁺, u))⁻¹ dt f_u(x⁺, u).
     A member whose Newton solve does not converge gets a NaN state (the solver then reports it
     as diverged).
+
+    A system with a descriptor form (``system.descriptor_form()`` returning a
+    ``DescriptorQuadraticSystem``, e.g. ``Burgers(..., sparse=True)``) is stepped in O(n):
+    explicit methods through its ``forward`` = E⁻¹ rhs, backward Euler by Newton on
+    E (y − x) = dt (A y + N(y, y) + F u) with cyclic tridiagonal Newton matrices (see
+    ``_descriptor_step``), and its Jacobians by banded solves (``banded_linearization`` gives
+    them matrix-free).  ``newton_iterations`` / ``implicit_steps`` count that path's work.
     """
 
     def __init__(
@@ -141,6 +148,13 @@ class DiscretizedSystem(DiscreteDynamics):
         self.newton_tol = float(newton_tol)
         self.newton_max_iter = int(newton_max_iter)
         self.chord_steps = int(chord_steps)
+        self.newton_iterations = 0  # descriptor path: Newton iterations and steps so far
+        self.implicit_steps = 0
+
+    def _descriptor(self):
+        """The system's descriptor form (capability hook), or None for a dense system."""
+        hook = getattr(self.system, "descriptor_form", None)
+        return hook() if callable(hook) else None
 
     def extra_repr(self) -> str:
         return f"dt={self.dt}, method={self.method!r}"
@@ -184,7 +198,11 @@ class DiscretizedSystem(DiscreteDynamics):
         Then Newton steps; a member whose step does not reduce ‖r‖ switches to
         Levenberg–Marquardt steps (JᵀJ + λI) δ = −Jᵀr with λ adapted per member.
         Leading dims are kept (a stacked system reads its member dim from them).
+        A descriptor system goes to ``_descriptor_step`` instead.
         """
+        form = self._descriptor()
+        if form is not None:
+            return self._descriptor_step(form, x, u, guess)
         f, dt = self.system, self.dt
 
         def residual(y: Tensor) -> tuple[Tensor, Tensor]:
@@ -235,11 +253,72 @@ class DiscretizedSystem(DiscreteDynamics):
         failed = ~(rmax <= 10.0 * tol)
         return torch.where(failed[..., None], torch.full_like(y, float("nan")), y)
 
+    def _descriptor_step(self, form, x: Tensor, u: Tensor, guess: Tensor | None) -> Tensor:
+        """Backward Euler for E ẋ = A x + N(x, x) + F u: solve
+        R(y) = E (y − x) − dt (A y + N(y, y) + F u) = 0 by Newton, batched, O(n) per member.
+
+        Each Newton matrix E − dt (A + J_N(y)) is cyclic tridiagonal and solved per member
+        (``CyclicTridiagonal.solve``).  Convergence is measured as on the dense path, on
+        r = E⁻¹R = y − x − dt f(y) with max|r| <= newton_tol (1 + max|x|); a member whose
+        step does not reduce max|r| rejects it and halves its step length (doubled again, up
+        to 1, after each accepted step); a member not within 10 tol after newton_max_iter
+        iterations gets NaN.  Starts from ``guess`` or y = x (the explicit Euler predictor is
+        useless for the stiff large-n model).  ``nominal_A`` is not used: one banded Newton
+        step costs less than one product with the dense (n, n) matrix.
+        """
+        dt, E = self.dt, form.mass_matrix
+        lead = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x = x.expand(*lead, x.shape[-1])
+        Ex = E.matvec(x)
+
+        def residual(y: Tensor) -> tuple[Tensor, Tensor]:
+            R = E.matvec(y) - Ex - dt * form.rhs(y, u)
+            return R, form.apply_mass_inverse(R).abs().amax(-1)
+
+        y = (x if guess is None else guess).expand(*lead, x.shape[-1])
+        R, rmax = residual(y)
+        tol = self.newton_tol * (1.0 + x.abs().amax(-1))
+        length = torch.ones_like(rmax)
+        self.implicit_steps += 1
+        for _ in range(self.newton_max_iter):
+            if not bool((rmax > tol).any()):  # NaN compares false: a non-finite member is done
+                break
+            self.newton_iterations += 1
+            delta = (E - dt * form.rhs_jacobian(y)).solve_vec(R)
+            y_try = y - length.unsqueeze(-1) * delta
+            R_try, m_try = residual(y_try)
+            better = (m_try < rmax).unsqueeze(-1)
+            y, R = torch.where(better, y_try, y), torch.where(better, R_try, R)
+            rmax = torch.where(better[..., 0], m_try, rmax)
+            length = torch.where(better[..., 0], (2 * length).clamp(max=1.0), 0.5 * length)
+        failed = ~(rmax <= 10.0 * tol)
+        return torch.where(failed[..., None], torch.full_like(y, float("nan")), y)
+
     # -- Jacobians -----------------------------------------------------------------------
+    def banded_linearization(self, X: Tensor, U: Tensor):
+        """Matrix-free backward-Euler Jacobians of a descriptor system along a trajectory:
+        A_k = (E − dt J_k)⁻¹ E, B_k = (E − dt J_k)⁻¹ dt F with J_k = A + J_N(x_{k+1}), kept as
+        the Newton matrices' diagonals (..., N, 3, n); see ``BackwardEulerLinearization``.
+        X (..., N+1, n), U (..., N, m)."""
+        form = self._descriptor()
+        if form is None or self.method != "backward_euler":
+            raise ValueError("banded_linearization needs method='backward_euler' and a system "
+                             "with a descriptor form (e.g. Burgers(..., sparse=True))")
+        if X.shape[-2] != U.shape[-2] + 1:
+            raise ValueError(f"X must have N+1 = {U.shape[-2] + 1} time steps, got "
+                             f"{tuple(X.shape)}")
+        return form.backward_euler_linearization(X[..., 1:, :], self.dt)
+
     def step_jacobians(
         self, x: Tensor, u: Tensor, x_next: Tensor | None = None
     ) -> tuple[Tensor, Tensor]:
         dt, n = self.dt, self.state_dim
+        form = self._descriptor() if self.method == "backward_euler" else None
+        if form is not None:
+            if x_next is None:
+                x_next = self._implicit_step(x, u)
+            x_next = x_next.expand(*torch.broadcast_shapes(x.shape[:-1], u.shape[:-1]), n)
+            return form.backward_euler_linearization(x_next, dt).dense()
         eye = torch.eye(n, dtype=x.dtype, device=x.device)
         if self.method == "euler":
             fx, fu = self._fjac(x, u)

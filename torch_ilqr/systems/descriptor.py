@@ -379,6 +379,12 @@ class DescriptorQuadraticSystem(ControlSystem):
         n, m = self.state_dim, self.control_dim
         return fx.expand(*lead, n, n), fu.expand(*lead, n, m)
 
+    def backward_euler_linearization(self, x_next: Tensor, dt: float):
+        """The Jacobians of the backward-Euler step that ends at x_next (..., n), matrix-free
+        (a ``BackwardEulerLinearization`` with Newton matrices E − dt (A + J_N(x_next)))."""
+        newton = self.mass_matrix - dt * self.rhs_jacobian(x_next)
+        return BackwardEulerLinearization(newton, self.mass_matrix, dt * self.F)
+
     def output(self, x: Tensor) -> Tensor:
         """y = C x (..., p)."""
         self.check_input(x, "x", self.state_dim)
@@ -390,3 +396,39 @@ class DescriptorQuadraticSystem(ControlSystem):
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, output_dim={self.output_dim}"
+
+
+class BackwardEulerLinearization:
+    """Backward-Euler step Jacobians of a descriptor system, matrix-free:
+    A_k = S_k⁻¹ E (n, n) and B_k = S_k⁻¹ G (n, m) with S_k = E − dt J_k cyclic tridiagonal.
+
+    ``newton`` S (..., 3, n) (one per step/member), ``mass`` E (3, n), ``input`` G = dt F
+    (n, m).  Applying A_k, B_k or their transposes costs O(n) per vector (one banded solve);
+    ``dense`` forms them all in O(n²) per step by banded solves with n + m right-hand sides
+    (never a dense LU), for the Riccati sweep at moderate n.
+    """
+
+    def __init__(self, newton: CyclicTridiagonal, mass: CyclicTridiagonal, input_matrix: Tensor):
+        self.newton, self.mass, self.input = newton, mass, input_matrix
+
+    def apply_A(self, v: Tensor) -> Tensor:
+        """A_k v (..., n) for v (..., n) with the batch of ``newton``."""
+        return self.newton.solve_vec(self.mass.matvec(v))
+
+    def apply_B(self, w: Tensor) -> Tensor:
+        """B_k w (..., n) for w (..., m)."""
+        return self.newton.solve_vec(w @ self.input.mT)
+
+    def apply_A_transpose(self, v: Tensor) -> Tensor:
+        """A_kᵀ v = Eᵀ S_k⁻ᵀ v (..., n)."""
+        return self.mass.transpose().matvec(self.newton.transpose().solve_vec(v))
+
+    def apply_B_transpose(self, v: Tensor) -> Tensor:
+        """B_kᵀ v = Gᵀ S_k⁻ᵀ v (..., m)."""
+        return self.newton.transpose().solve_vec(v) @ self.input
+
+    def dense(self) -> tuple[Tensor, Tensor]:
+        """(A (..., n, n), B (..., n, m)), one banded solve of [E | G] per step."""
+        n = self.newton.n
+        AB = self.newton.solve(torch.cat([self.mass.dense(), self.input], dim=-1))
+        return AB[..., :n], AB[..., n:]
