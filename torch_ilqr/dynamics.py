@@ -259,10 +259,12 @@ class DiscretizedSystem(DiscreteDynamics):
 
         Each Newton matrix E − dt (A + J_N(y)) is cyclic tridiagonal and solved per member
         (``CyclicTridiagonal.solve``).  Convergence is measured as on the dense path, on
-        r = E⁻¹R = y − x − dt f(y) with max|r| <= newton_tol (1 + max|x|); a member whose
-        step does not reduce max|r| rejects it and halves its step length (doubled again, up
-        to 1, after each accepted step); a member not within 10 tol after newton_max_iter
-        iterations gets NaN.  Starts from ``guess`` or y = x (the explicit Euler predictor is
+        r = E⁻¹R = y − x − dt f(y): max|r| <= tol (1 + max|x|), with tol = newton_tol raised
+        to the rounding floor of r, machine-eps · dt ‖A + J_N(x)‖∞ ‖E⁻¹‖∞ (Varah's bound for
+        a diagonally dominant E; ~1e-10 at n = 1e5, ~1e-16 at n = 101).  A member whose step
+        does not reduce max|r| rejects it and halves its step length (doubled again, up to 1,
+        after each accepted step); a member not within 10 tol after newton_max_iter iterations
+        gets NaN.  Starts from ``guess`` or y = x (the explicit Euler predictor is
         useless for the stiff large-n model).  ``nominal_A`` is not used: one banded Newton
         step costs less than one product with the dense (n, n) matrix.
         """
@@ -278,10 +280,14 @@ class DiscretizedSystem(DiscreteDynamics):
         y = (x if guess is None else guess).expand(*lead, x.shape[-1])
         R, rmax = residual(y)
         tol = self.newton_tol * (1.0 + x.abs().amax(-1))
+        floor = torch.finfo(x.dtype).eps * dt * E.inverse_norm_bound() \
+            * form.rhs_jacobian(x).abs_row_sum_max()
+        tol = torch.clamp(floor, min=self.newton_tol) * (1.0 + x.abs().amax(-1))
         length = torch.ones_like(rmax)
         self.implicit_steps += 1
         for _ in range(self.newton_max_iter):
-            if not bool((rmax > tol).any()):  # NaN compares false: a non-finite member is done
+            # NaN compares false: a non-finite member counts as done (it cannot recover)
+            if not bool((rmax > tol).any()):
                 break
             self.newton_iterations += 1
             delta = (E - dt * form.rhs_jacobian(y)).solve_vec(R)

@@ -128,6 +128,17 @@ class CyclicTridiagonal:
         return CyclicTridiagonal(torch.stack(
             [torch.roll(up, 1, dims=-1), d, torch.roll(lo, -1, dims=-1)], dim=-2))
 
+    def abs_row_sum_max(self) -> Tensor:
+        """‖T‖∞ (batch shape)."""
+        return self.diagonals.abs().sum(-2).amax(-1)
+
+    def inverse_norm_bound(self) -> Tensor:
+        """Varah's bound ‖T⁻¹‖∞ <= 1 / min_i (|d_i| − |l_i| − |u_i|) (batch shape); inf if T
+        is not strictly diagonally dominant."""
+        lo, d, up = self.diagonals.abs().unbind(-2)
+        margin = (d - lo - up).amin(-1)
+        return torch.where(margin > 0, 1.0 / margin, torch.full_like(margin, float("inf")))
+
     def dense(self) -> Tensor:
         """T (..., n, n); O(n²) memory, for tests and small n."""
         n = self.n
