@@ -31,7 +31,7 @@ def test_rhs_forward_jacobian_match_dense(pair):
     Mrhs = dense.M @ (x @ dense.A.mT + dense.G(x) + u @ dense.B.mT).unsqueeze(-1)
     assert _rel(form.rhs(x, u), Mrhs.squeeze(-1)) < 1e-12
     assert _rel(sparse(x, u), dense(x, u)) < 1e-12
-    for a, b in zip(sparse.jacobians(x, u), dense.jacobians(x, u)):
+    for a, b in zip(sparse.jacobians(x, u), dense.jacobians(x, u), strict=True):
         assert a.shape == b.shape and _rel(a, b) < 1e-12
     J = form.rhs_jacobian(x).dense()
     assert _rel(J, dense.M @ dense.jacobians(x, u)[0]) < 1e-12
@@ -52,7 +52,7 @@ def test_backward_euler_step_matches_dense(pair):
     u = _randn(4, 5, seed=5)
     dd, ds = (ti.discretize(s, 0.01, "backward_euler") for s in pair)
     torch.testing.assert_close(ds.step(x, u), dd.step(x, u), rtol=0, atol=1e-10)
-    for a, b in zip(ds.step_jacobians(x, u), dd.step_jacobians(x, u)):
+    for a, b in zip(ds.step_jacobians(x, u), dd.step_jacobians(x, u), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=1e-10)
     X = ds.rollout(x, u[:, None].expand(4, 3, 5))
     lin = ds.banded_linearization(X, u[:, None].expand(4, 3, 5))
@@ -88,12 +88,12 @@ def test_large_n_construction_is_linear_in_memory():
     assert sys.x0.shape == (n,) and sys.B.shape == (n, 5)
     assert max(b.numel() for b in sys.buffers()) <= 5 * n  # x0, B are O(n m)
     with pytest.raises(DenseLimitError, match="descriptor"):
-        sys.A
+        _ = sys.A
     with pytest.raises(DenseLimitError, match="DENSE_LIMIT"):
-        sys.G
+        _ = sys.G
     small = Burgers(50)
     assert not any(b.shape == (50, 50) for b in small.buffers())  # dense forms are lazy
-    small.A
+    _ = small.A
     assert any(b.shape == (50, 50) for b in small.buffers())
 
 

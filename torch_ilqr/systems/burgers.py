@@ -22,9 +22,8 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-import torch
-
 import scipy.sparse
+import torch
 
 from torch_ilqr._validation import check_positive
 from torch_ilqr.systems.base import ControlSystem

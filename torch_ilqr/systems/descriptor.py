@@ -151,7 +151,8 @@ class CyclicTridiagonal:
     def to_scipy(self) -> scipy.sparse.csr_matrix:
         """The single (unbatched) matrix as scipy CSR (n, n), O(n)."""
         if self.batch_shape:
-            raise ValueError(f"to_scipy needs one matrix, got batch shape {tuple(self.batch_shape)}")
+            raise ValueError(f"to_scipy needs one matrix, got batch shape "
+                             f"{tuple(self.batch_shape)}")
         n = self.n
         lo, d, up = _to_numpy(self.diagonals)
         i = np.arange(n)
