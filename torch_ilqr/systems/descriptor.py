@@ -16,9 +16,9 @@ Building blocks:
       (``descriptor_form``, ``mass_matrix``, ``rhs_jacobian``).
 
 The LAPACK solves run in numpy on the CPU (tensors on another device are copied there and
-back).  A Python loop over batch members beats a vectorised cyclic Thomas sweep in torch here:
-the sweep is sequential in n, i.e. n small torch ops per solve (measured in
-``benchmarks/bench_sparse_fom.py``).
+back).  They loop over batch members in Python; a vectorised cyclic Thomas sweep in torch
+would instead be sequential in n (n small torch ops per solve).  That choice is by estimate,
+not yet by measurement.
 """
 
 from __future__ import annotations
