@@ -13,7 +13,7 @@ from omegaconf import OmegaConf
 
 from tests.experiment.helpers import REPO, compose_app, read_scalars, run_app
 from torch_ilqr.experiment.scaling import app as scaling
-from torch_ilqr.experiment.scaling import fitting, report
+from torch_ilqr.experiment.scaling import fitting, report, runner
 from torch_ilqr.experiment.scaling.measure import IterationClock, batch_initial_states
 
 PRESETS = ["scaling_n", "scaling_n_rom", "scaling_N", "scaling_batch", "scaling_quick"]
@@ -187,9 +187,10 @@ def test_a_path_over_its_time_limit_is_recorded_not_fatal(tmp_path):
 
 @pytest.mark.app
 def test_a_path_over_its_memory_cap_is_out_of_memory(tmp_path):
-    # the n = 30000 model's dense M⁻¹ alone is 7.2 GB: its allocation fails in the child
+    # n = 4000 is still the dense model; iLQR's 20 Jacobians (n, n) alone are 2.6 GB: their
+    # allocation fails in the child under a 1.5 GB cap
     run_app("scaling", f"hydra.run.dir={tmp_path}", "experiment=scaling_quick", "rom=none",
-            "system.n=30000", "scaling.memory_limit_gb=3", "logger=none")
+            "system.n=4000", "scaling.memory_limit_gb=1.5", "logger=none")
     rec = json.loads((tmp_path / "results.json").read_text())["paths"]["fom"]
-    assert rec["status"] == "out_of_memory" and rec["memory_limit_gb"] == 3.0
-    assert "Unable to allocate" in rec["error"] and rec["peak_rss_gb"] < 3
+    assert rec["status"] == "out_of_memory" and rec["memory_limit_gb"] == 1.5
+    assert any(m in rec["error"] for m in runner.OOM_MESSAGES) and rec["peak_rss_gb"] < 1.5
