@@ -1,5 +1,6 @@
 """QuadraticCost: eq. (2.2) by hand, per-member terms, and selection of members."""
 
+import pytest
 import torch
 
 import torch_ilqr as ti
@@ -47,3 +48,38 @@ def test_ilqr_with_per_member_targets_equals_separate_solves():
                                     target=targets[i])
         one = ti.ILQR(dyn, one_cost, tol=1e-10, line_search=True).solve(x0, U0)
         torch.testing.assert_close(res.U[i], one.U, rtol=0, atol=1e-10)
+
+
+def test_sparse_weights_equal_their_dense_form():
+    """A scipy.sparse (mass-matrix) Q and Q_f give the same costs and gradients as dense."""
+    import scipy.sparse
+
+    from torch_ilqr.systems.burgers import mass_stiffness
+
+    n, m = 12, 2
+    M = mass_stiffness(n)[0]
+    g = torch.Generator().manual_seed(4)
+    X, U = torch.randn(3, 6, n, generator=g), torch.randn(3, 5, m, generator=g)
+    target = torch.randn(n, generator=g)
+    dense = ti.QuadraticCost(torch.as_tensor(M), 0.3 * torch.eye(m), 2 * torch.as_tensor(M),
+                             target=target)
+    sparse = ti.QuadraticCost(scipy.sparse.csr_matrix(M), 0.3 * torch.eye(m),
+                              2 * scipy.sparse.csr_matrix(M), target=target)
+    assert sparse.sparse and not dense.sparse
+    torch.testing.assert_close(sparse.evaluate(X, U), dense.evaluate(X, U), rtol=1e-13, atol=0)
+    for a, b in zip(sparse.gradients(X, U), dense.gradients(X, U), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-13, atol=1e-15)
+    assert sparse.like(X.float()).evaluate(X.float(), U.float()).dtype == torch.float32
+
+
+def test_sparse_weight_must_be_symmetric_psd():
+    import scipy.sparse
+
+    with pytest.raises(ValueError, match="Q must be symmetric"):
+        ti.QuadraticCost(scipy.sparse.csr_matrix([[1.0, 2.0], [0.0, 1.0]]), torch.eye(1),
+                         torch.eye(2))
+    with pytest.raises(ValueError, match="positive semidefinite"):
+        ti.QuadraticCost(scipy.sparse.csr_matrix([[1.0, 2.0], [2.0, 1.0]]), torch.eye(1),
+                         torch.eye(2))
+    with pytest.raises(ValueError, match=r"Qf must have shape \(2, 2\)"):
+        ti.QuadraticCost(scipy.sparse.eye(2), torch.eye(1), scipy.sparse.eye(3))

@@ -53,3 +53,27 @@ def test_least_squares_restriction_is_the_Q_projection_onto_the_basis():
                                rtol=0, atol=0)
     with pytest.raises(ValueError, match="kind must be one of"):
         ti.problems.restriction(rom, Q, "nearest")
+
+
+def test_mass_weighted_large_scale_setup_reduces_like_the_dense_model():
+    kw = dict(n=40, m=2, horizon=5, input_matrix="galerkin", outputs=3, state_cost="mass",
+              state_weight=2.0)
+    sparse, dense = ti.problems.burgers(**kw, sparse=True), ti.problems.burgers(**kw, sparse=False)
+    assert sparse.cost.sparse and sparse.system.output_dim == 3
+    proj = ti.problems.balance(dense, "bt", 3)
+    rs, rd = ti.problems.reduce(sparse, proj), ti.problems.reduce(dense, proj)
+    V = torch.as_tensor(proj.V)
+    M = dense.system.M
+    torch.testing.assert_close(rs.cost.Q, 2.0 * V.mT @ M @ V, rtol=1e-12, atol=1e-14)
+    torch.testing.assert_close(rs.cost.Qf, rd.cost.Qf, rtol=1e-12, atol=1e-14)
+    torch.testing.assert_close(rs.system.A, rd.system.A, rtol=1e-9, atol=1e-11)
+    torch.testing.assert_close(rs.x0, rd.x0, rtol=1e-9, atol=1e-12)
+    # the same rollout on both full models, and the cost is ∫ z² weighted: xᵀ(2M)x
+    U = 0.1 * torch.ones(5, 2)
+    Xs, Xd = sparse.dynamics.rollout(sparse.x0, U), dense.dynamics.rollout(dense.x0, U)
+    torch.testing.assert_close(Xs, Xd, rtol=1e-9, atol=1e-11)
+    J = sparse.cost.evaluate(Xs[None], U[None])
+    ref = sum(float(x @ (2.0 * M) @ x) for x in Xs) + 5 * float(U[0] @ U[0]) * 1000.0
+    assert abs(float(J) - ref) <= 1e-10 * ref
+    with pytest.raises(ValueError, match="state_cost must be one of"):
+        ti.problems.burgers(state_cost="l1")

@@ -6,15 +6,19 @@ with x* = ``target`` and x*_r = ``running_target`` (default: the same target; th
 eq. (2.2) uses 0 for the running term, which is ``running_target=0``).
 Shapes: X (B, N+1, n), U (B, N, m) -> J (B,).  Every matrix and target may be shared, (n, n)
 and (n,), or given per member, (B, n, n) and (B, n): then X's first dim is the member dim.
+Q and Q_f may also be sparse (a scipy.sparse matrix or a ``SparseMatrix``, shared), e.g. a
+finite-element mass matrix at n = 10⁶: evaluation and gradients then cost O(nnz) per state.
 """
 
 from __future__ import annotations
 
 import copy
 
+import scipy.sparse
 import torch
 from torch import Tensor, nn
 
+from torch_ilqr._sparse import SparseMatrix, sparse_weight
 from torch_ilqr._validation import as_tensor, check_finite, check_psd
 
 
@@ -43,8 +47,22 @@ def _over_time(v: Tensor) -> Tensor:
     return v if v.ndim == 1 else v.unsqueeze(-2)
 
 
-def _apply(dx: Tensor, M: Tensor) -> Tensor:
-    """M dx over the last dim (M symmetric), dx (B, ..., n), M (n, n) or (B, n, n)."""
+def _sparse_arg(value, name: str, size: int | None, dtype) -> SparseMatrix | None:
+    """A sparse weight (scipy.sparse or SparseMatrix) as a checked SparseMatrix, else None."""
+    if isinstance(value, SparseMatrix):
+        value = value.to_scipy()
+    if not scipy.sparse.issparse(value):
+        return None
+    S = sparse_weight(value, name, dtype=dtype)
+    if size is not None and S.shape != (size, size):
+        raise ValueError(f"{name} must have shape ({size}, {size}), got {S.shape}")
+    return S
+
+
+def _apply(dx: Tensor, M) -> Tensor:
+    """M dx over the last dim (M symmetric), dx (B, ..., n), M (n, n), (B, n, n) or sparse."""
+    if isinstance(M, SparseMatrix):
+        return M.matvec(dx)
     if M.ndim == 3:
         return (dx.reshape(dx.shape[0], -1, dx.shape[-1]) @ M).reshape(dx.shape)
     return dx @ M
@@ -60,14 +78,19 @@ class QuadraticCost(nn.Module):
 
     def __init__(self, Q, R, Qf, target=None, running_target=None):
         super().__init__()
-        Q0 = as_tensor(Q, "Q")
-        dtype = Q0.dtype
-        if Q0.ndim not in (2, 3) or Q0.shape[-1] != Q0.shape[-2]:
-            raise ValueError(f"Q must be a square matrix (n, n) or (B, n, n), got "
-                             f"{tuple(Q0.shape)}")
-        n = Q0.shape[-1]
-        Q = _matrix_arg(Q0, "Q", n, dtype, strict=False)
-        Qf = _matrix_arg(Qf, "Qf", n, dtype, strict=False)
+        Qs = _sparse_arg(Q, "Q", None, torch.float64)
+        if Qs is None:
+            Q0 = as_tensor(Q, "Q")
+            dtype = Q0.dtype
+            if Q0.ndim not in (2, 3) or Q0.shape[-1] != Q0.shape[-2]:
+                raise ValueError(f"Q must be a square matrix (n, n) or (B, n, n), got "
+                                 f"{tuple(Q0.shape)}")
+            n = Q0.shape[-1]
+            Q = _matrix_arg(Q0, "Q", n, dtype, strict=False)
+        else:
+            Q, dtype, n = Qs, torch.float64, Qs.shape[0]
+        Qfs = _sparse_arg(Qf, "Qf", n, dtype)
+        Qf = Qfs if Qfs is not None else _matrix_arg(Qf, "Qf", n, dtype, strict=False)
         R0 = as_tensor(R, "R", dtype=dtype)
         m = R0.shape[-1] if R0.ndim >= 1 else 0
         R = _matrix_arg(R0, "R", max(m, 1), dtype, strict=True)
@@ -75,16 +98,24 @@ class QuadraticCost(nn.Module):
         running = target if running_target is None else _vector_arg(
             running_target, "running_target", n, dtype)
         sizes = {t.shape[0] for t, d in ((Q, 3), (R, 3), (Qf, 3), (target, 2), (running, 2))
-                 if t.ndim == d}
+                 if isinstance(t, Tensor) and t.ndim == d}
         if len(sizes) > 1:
             raise ValueError(f"per-member cost terms must share one batch size, got {sizes}")
         self.state_dim, self.control_dim = n, R.shape[-1]
         self.batch_size = sizes.pop() if sizes else None
-        self.register_buffer("Q", Q)
+        for name, M in (("Q", Q), ("Qf", Qf)):  # a sparse weight is a submodule
+            if isinstance(M, SparseMatrix):
+                self.add_module(name, M)
+            else:
+                self.register_buffer(name, M)
         self.register_buffer("R", R)
-        self.register_buffer("Qf", Qf)
         self.register_buffer("target", target)
         self.register_buffer("running_target", running)
+
+    @property
+    def sparse(self) -> bool:
+        """Whether Q or Q_f is a sparse weight (``SparseMatrix``)."""
+        return isinstance(self.Q, SparseMatrix) or isinstance(self.Qf, SparseMatrix)
 
     def extra_repr(self) -> str:
         per = "" if self.batch_size is None else f", per-member B={self.batch_size}"
@@ -92,7 +123,7 @@ class QuadraticCost(nn.Module):
 
     def like(self, x: Tensor) -> QuadraticCost:
         """This cost with its matrices on x's dtype and device (self when they already are)."""
-        if self.Q.dtype == x.dtype and self.Q.device == x.device:
+        if self.R.dtype == x.dtype and self.R.device == x.device:
             return self
         return copy.deepcopy(self).to(dtype=x.dtype, device=x.device)
 

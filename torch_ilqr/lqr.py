@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torch_ilqr._sparse import to_dense
 from torch_ilqr._validation import as_tensor, check_psd
 from torch_ilqr.cost import QuadraticCost
 
@@ -211,7 +212,7 @@ def _backward(F: Jacobians, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tenso
     n = X.shape[-1]
     qx, ru, sN = cost.gradients(X, U)
     g = torch.cat([qx, ru], dim=-1)
-    L = stage_cost_matrix(cost.Q, cost.R)
+    L = stage_cost_matrix(to_dense(cost.Q), cost.R)  # a sparse weight: dense here (n small)
     if L.ndim == 3:
         L = L.unsqueeze(1)  # per-member (B, 1, ·, ·) against the steps
     if F.small:
@@ -221,7 +222,7 @@ def _backward(F: Jacobians, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tenso
     S = X.new_zeros(Bn, 1 + n, 1 + n)
     S[:, 0, 1:] = sN
     S[:, 1:, 0] = sN
-    S[:, 1:, 1:] = cost.Qf
+    S[:, 1:, 1:] = to_dense(cost.Qf)
     steps = [None] * N
     for t in reversed(range(N)):
         steps[t] = augmented_riccati_step(S, F[t], Ls[t], mu)

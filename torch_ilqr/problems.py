@@ -16,6 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from torch_ilqr import reduction
+from torch_ilqr._sparse import apply_rows
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics, discretize
 from torch_ilqr.solver import ILQR
@@ -88,14 +89,29 @@ def two_link_arm(*, dt: float = 0.01, horizon: int = 100, method: str = "rk4", r
     return Problem(system, discretize(system, dt, method), cost, _vec(x0, dtype), horizon, dt)
 
 
+STATE_COSTS = ("output", "mass")
+
+
 def burgers(*, n: int = 101, m: int = 5, viscosity: float = 5e-4, z0: str = "sin",
             input_matrix: str = "point_sampled", dt: float = 0.01, horizon: int = 500,
             method: str = "backward_euler", state_weight: float = 1.0,
-            input_weight: float = 1000.0, dtype=torch.float64) -> Problem:
-    """Sec. 4.3: Q = Q_f = state_weight · CᵀC (C = I), R = input_weight · I, eq. (2.2)."""
+            input_weight: float = 1000.0, outputs: int = 0, state_cost: str = "output",
+            sparse: bool | None = None, dtype=torch.float64) -> Problem:
+    """Sec. 4.3: Q = Q_f = state_weight · CᵀC (C = I), R = input_weight · I, eq. (2.2).
+
+    The mesh-consistent variant for large n: ``outputs=p`` (> 0) sensor averages instead of
+    C = I, ``state_cost="mass"`` for Q = Q_f = state_weight · M (so xᵀQx = state_weight ∫ z²
+    and the cost converges as n grows; Q is then a sparse weight), the Galerkin
+    ``input_matrix``; ``sparse`` as in ``Burgers`` (None: sparse above DENSE_LIMIT states).
+    """
+    if state_cost not in STATE_COSTS:
+        raise ValueError(f"state_cost must be one of {STATE_COSTS}, got {state_cost!r}")
     system = Burgers(n=n, m=m, viscosity=viscosity, z0=z0, input_matrix=input_matrix,
-                     dtype=dtype)
-    Q = state_weight * (system.C.mT @ system.C)
+                     outputs=outputs or None, sparse=sparse, dtype=dtype)
+    if state_cost == "mass":
+        Q = state_weight * system.descriptor.E
+    else:
+        Q = state_weight * (system.C.mT @ system.C)
     cost = QuadraticCost(Q, input_weight * torch.eye(m, dtype=dtype), Q)
     return Problem(system, discretize(system, dt, method), cost, system.x0.clone(), horizon, dt)
 
@@ -130,10 +146,9 @@ def reduce(problem: Problem, projections) -> Problem:
     roms = [fom.project(p) for p in (projections if many else [projections])]
     rom = StackedQuadraticSystem(roms) if many else roms[0]
     V, W = rom.V, rom.W
-    Vt = V.mT
 
-    def restricted(M: Tensor) -> Tensor:
-        return Vt @ M @ V
+    def restricted(M) -> Tensor:  # Vᵀ M V, O(nnz r) for a sparse M
+        return V.mT @ apply_rows(M, V.mT).mT
 
     rom_cost = QuadraticCost(restricted(cost.Q), cost.R, restricted(cost.Qf),
                              target=_restrict(cost.target, W), running_target=_restrict(
@@ -164,7 +179,8 @@ def restriction(rom: Problem, Q: Tensor, kind: str = "galerkin"):
     if kind != "least_squares":
         raise ValueError(f"kind must be one of {RESTRICTIONS}, got {kind!r}")
     V = rom.system.V  # (n, r) or (K, n, r)
-    P = torch.linalg.pinv(V.mT @ Q @ V) @ V.mT @ Q  # (r, n) or (K, r, n)
+    QV = apply_rows(Q, V.mT).mT  # Q symmetric, dense or sparse
+    P = torch.linalg.pinv(V.mT @ QV) @ QV.mT  # (r, n) or (K, r, n)
     if P.ndim == 2:
         return lambda x: x @ P.mT
     return lambda x: (P @ x.expand(P.shape[0], -1).unsqueeze(-1)).squeeze(-1)

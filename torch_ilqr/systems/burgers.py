@@ -367,6 +367,14 @@ class Burgers(QuadraticSystem):
             return self.descriptor.output(x)
         return super().output(x)
 
+    def project(self, projection, *, biorth_tol: float | None = 1e-8):
+        """The ROM for ``projection``: the dense Petrov–Galerkin projection in dense mode (the
+        original numbers), the descriptor form's O(n r²) one in sparse mode (a projection with
+        ``E`` is then in descriptor form, Wᵀ M V = I; see ``descriptor_rom``)."""
+        if self.sparse:
+            return self.descriptor.project(projection, biorth_tol=biorth_tol)
+        return super().project(projection, biorth_tol=biorth_tol)
+
     def extra_repr(self) -> str:
         return (f"{super().extra_repr()}, viscosity={self.viscosity:g}, "
                 f"input_matrix={self.input_matrix!r}, sparse={self.sparse}")

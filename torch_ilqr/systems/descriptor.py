@@ -27,8 +27,9 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
+from torch_ilqr._sparse import SparseMatrix
 from torch_ilqr._validation import as_tensor, check_finite, check_shape
 from torch_ilqr.systems.base import ControlSystem
 
@@ -201,41 +202,6 @@ class CyclicFactor:
         return _woodbury(np.concatenate([self._raw(b), self._z], axis=1), self._ratio)
 
 
-class SparseMatrix(nn.Module):
-    """A (p, n) matrix from its nonzeros: ``rows``, ``cols`` (nnz,) long, ``values`` (nnz,)."""
-
-    def __init__(self, rows: Tensor, cols: Tensor, values: Tensor, shape: tuple[int, int]):
-        super().__init__()
-        self.shape = (int(shape[0]), int(shape[1]))
-        self.register_buffer("rows", rows.long())
-        self.register_buffer("cols", cols.long())
-        self.register_buffer("values", values)
-
-    @classmethod
-    def from_scipy(cls, S, *, dtype=torch.float64, device=None) -> SparseMatrix:
-        S = scipy.sparse.coo_matrix(S)
-        if not np.isfinite(S.data).all():
-            raise ValueError("C must have finite entries")
-        return cls(*(torch.as_tensor(a, device=device) for a in (S.row, S.col)),
-                   torch.as_tensor(S.data, dtype=dtype, device=device), S.shape)
-
-    def matvec(self, x: Tensor) -> Tensor:
-        """S x (..., p) from x (..., n)."""
-        prod = self.values * x.index_select(-1, self.cols)
-        return x.new_zeros(*x.shape[:-1], self.shape[0]).index_add_(-1, self.rows, prod)
-
-    def dense(self) -> Tensor:
-        out = self.values.new_zeros(self.shape)
-        return out.index_put_((self.rows, self.cols), self.values, accumulate=True)
-
-    def to_scipy(self) -> scipy.sparse.csr_matrix:
-        return scipy.sparse.csr_matrix(
-            (_to_numpy(self.values), (_to_numpy(self.rows), _to_numpy(self.cols))), self.shape)
-
-    def extra_repr(self) -> str:
-        return f"shape={self.shape}, nnz={self.values.numel()}"
-
-
 def _diagonals(value, name: str, n: int | None, dtype, device) -> Tensor:
     t = as_tensor(value, name, dtype=dtype, device=device)
     check_shape(t, name, (3, n))
@@ -405,6 +371,13 @@ class DescriptorQuadraticSystem(ControlSystem):
         if isinstance(self.C_matrix, SparseMatrix):
             return self.C_matrix.matvec(x)
         return x @ self.C_matrix.mT
+
+    def project(self, projection, *, biorth_tol: float | None = 1e-8):
+        """The ROM for ``projection`` (V, W (n, r); descriptor form when it has ``E``), in
+        O(n r²) (``torch_ilqr.systems.descriptor_rom.project_descriptor``)."""
+        from torch_ilqr.systems.descriptor_rom import project_descriptor
+
+        return project_descriptor(self, projection, biorth_tol=biorth_tol)
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, output_dim={self.output_dim}"

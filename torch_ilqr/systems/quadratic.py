@@ -181,10 +181,7 @@ class PeriodicStencilTerm(QuadraticTerm):
         return out
 
     def project(self, V: Tensor, W: Tensor) -> Tensor:
-        Wt = self.left.mT @ W  # (n, r)
-        Y = _neighbours(V, 0)  # (3, n, r): V[i+s, b]
-        Z = torch.einsum("st,tic->sic", self.stencil, Y)
-        return torch.einsum("ia,sib,sic->abc", Wt, Y, Z)
+        return project_stencil(self.stencil, V, self.left.mT @ W)
 
     def stencil_dense(self) -> Tensor:
         """N3 (n, n, n) with N(x, y)_i = Σ_jk N3[i, j, k] x_j y_k."""
@@ -198,6 +195,23 @@ class PeriodicStencilTerm(QuadraticTerm):
 
     def dense(self) -> Tensor:
         return torch.einsum("il,ljk->ijk", self.left, self.stencil_dense())
+
+
+def project_stencil(stencil: Tensor, V: Tensor, W: Tensor, chunk: int = 2**16) -> Tensor:
+    """G_r[a, b, c] = Σ_i W[i, a] N(V_b, V_c)_i (r, r, r) for the periodic 3-point bilinear
+    form N of ``stencil`` (3, 3) (see ``PeriodicStencilTerm``).  V, W (n, r).
+
+    O(n r³) work and O(chunk r²) memory: rows are summed in chunks, never an (n, r, r) array.
+    """
+    n, r = V.shape
+    Y = _neighbours(V, 0)  # (3, n, r): V[i+s, b]
+    Z = torch.einsum("st,tic->sic", stencil, Y)
+    out = V.new_zeros(r, r * r)
+    for lo in range(0, n, chunk):
+        sl = slice(lo, min(lo + chunk, n))
+        P = (Y[:, sl, :, None] * Z[:, sl, None, :]).sum(0)  # (rows, r, r)
+        out += W[sl].mT @ P.reshape(P.shape[0], r * r)
+    return out.reshape(r, r, r)
 
 
 def as_quadratic_term(G, n: int, *, dtype=None, device=None) -> QuadraticTerm:

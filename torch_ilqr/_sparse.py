@@ -1,0 +1,102 @@
+"""Sparse matrices as small torch Modules (their nonzeros as buffers), for operators that must
+never be dense at large n: output matrices, mass-matrix state weights.
+
+Shapes: S (p, n); x (..., n) -> S x (..., p).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse
+import scipy.sparse.linalg
+import torch
+from torch import Tensor, nn
+
+# below this size a sparse weight's definiteness is checked by a dense eigendecomposition
+DENSE_CHECK_MAX = 2000
+
+
+def _numpy(t: Tensor) -> np.ndarray:
+    return t.detach().cpu().numpy()
+
+
+class SparseMatrix(nn.Module):
+    """A (p, n) matrix from its nonzeros: ``rows``, ``cols`` (nnz,) long, ``values`` (nnz,)."""
+
+    def __init__(self, rows: Tensor, cols: Tensor, values: Tensor, shape: tuple[int, int]):
+        super().__init__()
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.register_buffer("rows", rows.long())
+        self.register_buffer("cols", cols.long())
+        self.register_buffer("values", values)
+
+    @classmethod
+    def from_scipy(cls, S, *, dtype=torch.float64, device=None, name: str = "C") -> SparseMatrix:
+        S = scipy.sparse.coo_matrix(S)
+        if not np.isfinite(S.data).all():
+            raise ValueError(f"{name} must have finite entries")
+        return cls(*(torch.as_tensor(a, device=device) for a in (S.row, S.col)),
+                   torch.as_tensor(S.data, dtype=dtype, device=device), S.shape)
+
+    def matvec(self, x: Tensor) -> Tensor:
+        """S x (..., p) from x (..., n)."""
+        prod = self.values * x.index_select(-1, self.cols)
+        return x.new_zeros(*x.shape[:-1], self.shape[0]).index_add_(-1, self.rows, prod)
+
+    def dense(self) -> Tensor:
+        out = self.values.new_zeros(self.shape)
+        return out.index_put_((self.rows, self.cols), self.values, accumulate=True)
+
+    def to_scipy(self) -> scipy.sparse.csr_matrix:
+        return scipy.sparse.csr_matrix(
+            (_numpy(self.values), (_numpy(self.rows), _numpy(self.cols))), self.shape)
+
+    def extra_repr(self) -> str:
+        return f"shape={self.shape}, nnz={self.values.numel()}"
+
+
+def is_sparse(M) -> bool:
+    return isinstance(M, SparseMatrix)
+
+
+def to_dense(M) -> Tensor:
+    """A dense tensor of M (a SparseMatrix or a tensor, returned as is)."""
+    return M.dense() if isinstance(M, SparseMatrix) else M
+
+
+def apply_rows(M, X: Tensor) -> Tensor:
+    """X Mᵀ over the last dim: (..., n) -> (..., p) for M (p, n) dense or sparse."""
+    return M.matvec(X) if isinstance(M, SparseMatrix) else X @ M.mT
+
+
+def sparse_weight(S, name: str, *, dtype=torch.float64, device=None,
+                  rtol: float = 1e-10) -> SparseMatrix:
+    """A symmetric positive semidefinite scipy.sparse (n, n) weight as a SparseMatrix.
+
+    Symmetry to ``rtol`` relative to max |S|; semidefiniteness from Gershgorin (a nonnegative,
+    weakly diagonally dominant S), else the smallest eigenvalue (dense below DENSE_CHECK_MAX
+    states, Lanczos above) must be >= -rtol · max |eigenvalue|.
+    """
+    S = scipy.sparse.csr_matrix(S, dtype=np.float64)
+    n = S.shape[0]
+    if S.shape != (n, n):
+        raise ValueError(f"{name} must be a square sparse matrix, got shape {S.shape}")
+    if not np.isfinite(S.data).all():
+        raise ValueError(f"{name} must have finite entries")
+    scale = max(float(abs(S).max()) if S.nnz else 0.0, 1e-300)
+    asym = float(abs(S - S.T).max()) if S.nnz else 0.0
+    if asym > rtol * scale:
+        raise ValueError(f"{name} must be symmetric, but max|{name} - {name}^T| = {asym:.3g}")
+    diag = S.diagonal()
+    off = np.asarray(abs(S).sum(axis=1)).ravel() - np.abs(diag)
+    if not (diag >= 0).all() or not (diag - off >= -rtol * scale).all():
+        if n <= DENSE_CHECK_MAX:
+            eig = np.linalg.eigvalsh(S.toarray())
+            lo, top = eig[0], np.abs(eig).max()
+        else:
+            lo = scipy.sparse.linalg.eigsh(S, k=1, which="SA", tol=1e-8)[0][0]
+            top = scipy.sparse.linalg.eigsh(S, k=1, which="LM", tol=1e-8)[0][0]
+        if lo < -rtol * abs(top):
+            raise ValueError(f"{name} must be symmetric positive semidefinite, but its smallest "
+                             f"eigenvalue is {lo:.3g}")
+    return SparseMatrix.from_scipy(S, dtype=dtype, device=device, name=name)
