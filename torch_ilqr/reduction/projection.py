@@ -2,6 +2,10 @@
 
 Shapes: n full order, r reduced order, q <= n the largest order available.
 The ROM of ``x' = A x + B u, y = C x`` is ``(W^T A V, W^T B, C V)``; ``x ~ V x_r``.
+
+Descriptor systems ``E x' = A x + B u`` (the low-rank methods, ``E`` set): ``W^T E V = I`` and the
+ROM is again ``(W^T A V, W^T B, C V)``. For the equivalent explicit system
+``x' = E^-1 A x + E^-1 B u`` the same reduction has test basis ``E^T W``: ``Projection.explicit()``.
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse
 
 from torch_ilqr.reduction._checks import as_matrix, check_order
 
@@ -22,7 +27,7 @@ class ReductionWarning(UserWarning):
 
 @dataclass(frozen=True, eq=False)
 class Projection:
-    """Trial and test bases of a balanced truncation (``W.T @ V = I``).
+    """Trial and test bases of a balanced truncation (``W.T @ V = I``, or ``W.T @ E @ V = I``).
 
     Attributes
     ----------
@@ -32,7 +37,8 @@ class Projection:
     singular_values : (n,)
         All Hankel singular values (``kind="bt"``) or LQG characteristic values
         (``kind="lqgbt"``), descending; ``inf`` for the modes kept exactly, 0 past the ranks
-        of the Gramian factors.
+        of the Gramian factors. Low-rank reductions report only the computed values
+        (``num_exact`` + the rank of ``Lo^T E Rc``), not padded to n.
     kind : {"bt", "lqgbt"}
         Decides the error bound.
     num_exact : int
@@ -42,6 +48,8 @@ class Projection:
     gramian_ranks : (int, int)
         Numerical ranks of the controllability/observability (or filter/control Riccati)
         factors of the balanced part.
+    E : (n, n) array or scipy.sparse matrix, optional
+        Mass matrix of a descriptor system ``E x' = A x + B u``; None means the identity.
     """
 
     V: np.ndarray
@@ -54,6 +62,7 @@ class Projection:
     # (n, q) bases for every available order, already scaled by sigma^(-1/2): truncate() slices.
     _right: np.ndarray = field(default=None, repr=False)
     _left: np.ndarray = field(default=None, repr=False)
+    E: object = field(default=None, repr=False)
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -109,14 +118,33 @@ class Projection:
             )
             r = q
         V, W = self._right[:, :r], self._left[:, :r]
-        # Re-biorthogonalize: same subspaces, W^T V = I to rounding however small sigma_r is.
-        W = np.linalg.solve(W.T @ V, W.T).T
+        # Re-biorthogonalize: same subspaces, W^T E V = I to rounding however small sigma_r is.
+        EV = V if self.E is None else self.E @ V
+        W = np.linalg.solve(W.T @ EV, W.T).T
         return Projection(
             V, W, self.singular_values, self.kind, self.num_exact, self.exact_eigenvalues,
-            self.gramian_ranks, self._right, self._left,
+            self.gramian_ranks, self._right, self._left, self.E,
+        )
+
+    def explicit(self) -> Projection:
+        """The projection for ``x' = E^-1 A x + E^-1 B u``: test bases ``E^T W``, ``E`` None.
+
+        Both give the same ROM: ``(E^T W)^T (E^-1 A) V = W^T A V``. Returns self when E is None.
+        """
+        if self.E is None:
+            return self
+        ET = self.E.T
+        return Projection(
+            self.V, np.asarray(ET @ self.W), self.singular_values, self.kind, self.num_exact,
+            self.exact_eigenvalues, self.gramian_ranks, self._right,
+            None if self._left is None else np.asarray(ET @ self._left),
         )
 
     def reduce(self, A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(W^T A V, W^T B, C V)``: (r, r), (r, m), (p, r)."""
-        A, B, C = as_matrix(A, "A"), as_matrix(B, "B"), as_matrix(C, "C")
-        return self.W.T @ A @ self.V, self.W.T @ B, C @ self.V
+        """``(W^T A V, W^T B, C V)``: (r, r), (r, m), (p, r). A may be scipy.sparse (n, n)."""
+        if scipy.sparse.issparse(A):
+            Ar = self.W.T @ np.asarray(A @ self.V)
+        else:
+            Ar = self.W.T @ as_matrix(A, "A") @ self.V
+        B, C = as_matrix(B, "B"), as_matrix(C, "C")
+        return Ar, self.W.T @ B, C @ self.V
