@@ -1,0 +1,527 @@
+"""Low-rank Lyapunov (LR-ADI) and Riccati (RADI) solvers for large sparse descriptor systems.
+
+Shapes: n state, m input, p output, k factor columns; float64 throughout. A, E are scipy.sparse
+matrices or dense arrays (n, n); E None is the identity. Each solver returns a real factor Z
+(n, k) with ``X ~ Z Z^T``; no n x n matrix is ever formed.
+
+Both solvers work on one "F-form" with F = A, G = E (or F = A^T, G = E^T for the transposed
+equations)::
+
+    Lyapunov:  F X G^T + G X F^T + H H^T = 0
+    Riccati:   F X G^T + G X F^T - G X Q Q^T X G^T + H H^T = 0
+
+* LR-ADI in the residual-factor form of Benner, Kuerschner & Saak (2013): ``W_0 = H``,
+  ``V = (F + p G)^-1 W``, ``W <- W - 2 Re(p) G V'``; the residual is ``W W^T``, so the stopping
+  test ``||W^T W||_2 / ||H^T H||_2 <= tol`` costs O(n k). A complex conjugate pair ``p, conj p``
+  takes one complex solve and produces two real blocks (their "double step").
+* RADI (Benner, Bujanovic, Kuerschner & Saak 2018): ``V = sqrt(-2 Re s) (F - K Q^T + s G)^-1 R``,
+  ``Y = I - (V^H Q)(V^H Q)^H / (2 Re s)``, ``X += V Y^-1 V^H``, ``R += sqrt(-2 Re s) G V Y^-1``,
+  ``K += G V Y^-1 (V^H Q)``; the Riccati residual is ``R R^T``. The solve with the low-rank
+  update ``- K Q^T`` goes through Sherman-Morrison-Woodbury on one sparse LU of ``F + s G``.
+  A complex shift is followed by its conjugate (two complex solves); afterwards R, K and the
+  increment of X are real, and ``[Re Zc, Im Zc]`` is a real factor of it.
+
+Shifts. LR-ADI: "projection" shifts (default; as in M-M.E.S.S. and pyMOR): the stable Ritz values
+of the pencil projected onto the span of the latest factor block, recomputed whenever the last
+batch is used up; the first batch comes from the span of H. They adapt to the part of the
+spectrum the residual still lives on and need no Arnoldi runs with E^-1 A and its inverse, which
+for a singular A (the Burgers mean mode) would not even exist; so Penzl's heuristic is not
+implemented. Explicit shifts (an array, cycled) can be passed instead. RADI: "residual
+Hamiltonian" shifts (the RADI paper, Sec. 4.4): the Hamiltonian of the residual equation,
+projected onto the latest blocks, and its stable eigenvalue whose eigenvector has the largest
+X-part, one per step. They are closed-loop eigenvalue estimates, hence stable also for a
+marginal or unstable A.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
+
+from torch_ilqr.reduction._checks import as_matrix, check_positive, check_spd
+from torch_ilqr.reduction.projection import ReductionWarning
+
+_EPS = np.finfo(np.float64).eps
+
+
+@dataclass(frozen=True, eq=False)
+class LowRankFactor:
+    """``X ~ Z Z^T`` from an iterative low-rank solver.
+
+    Attributes
+    ----------
+    Z : (n, k) real factor.
+    residual_norms : (iterations,) relative residual 2-norm after each step (the stopping test).
+    iterations : int, solves (a complex pair counts twice for RADI, once for LR-ADI).
+    shifts : (iterations,) complex, the shifts used.
+    converged : bool, whether the last residual norm is <= tol.
+    feedback : (n, q) or None, RADI only: ``K = G X Q``, e.g. ``E^T X B`` for the control form.
+    """
+
+    Z: np.ndarray
+    residual_norms: np.ndarray
+    iterations: int
+    shifts: np.ndarray
+    converged: bool
+    feedback: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def rank(self) -> int:
+        """k, the number of columns of Z."""
+        return self.Z.shape[1]
+
+
+# --- argument handling ----------------------------------------------------------------------
+
+
+def as_sparse_square(value, name: str, n: int | None = None) -> scipy.sparse.csc_array:
+    """``value`` (scipy.sparse or array-like) as a finite real csc array (n, n)."""
+    if scipy.sparse.issparse(value):
+        M = scipy.sparse.csc_array(value, dtype=None)
+        if np.iscomplexobj(M.data):
+            raise ValueError(f"{name} must be real, got dtype {M.dtype}")
+        M = M.astype(np.float64)
+        if not np.isfinite(M.data).all():
+            raise ValueError(f"{name} must be finite, but some of its stored entries are inf/nan")
+    else:
+        M = scipy.sparse.csc_array(as_matrix(value, name))
+    size = M.shape[0] if n is None else n
+    if M.shape != (size, size) or size == 0:
+        want = "a non-empty square matrix (n, n)" if n is None else f"shape ({n}, {n})"
+        raise ValueError(f"{name} must be {want}, got shape {M.shape}")
+    return M
+
+
+def pencil(A, E, transpose: bool) -> tuple[scipy.sparse.csc_array, scipy.sparse.csc_array]:
+    """(F, G) = (A, E) or (A^T, E^T) as csc arrays; E None gives the identity."""
+    F = as_sparse_square(A, "A")
+    n = F.shape[0]
+    G = scipy.sparse.identity(n, format="csc") if E is None else as_sparse_square(E, "E", n)
+    if transpose:
+        F, G = F.T.tocsc(), G.T.tocsc()
+    return F, G
+
+
+def _columns(value, name: str, n: int) -> np.ndarray:
+    M = as_matrix(value, name)
+    if M.shape[0] != n or M.shape[1] == 0:
+        raise ValueError(f"{name} must have shape ({n}, k) with k >= 1, got {M.shape}")
+    return M
+
+
+def _rows(value, name: str, n: int) -> np.ndarray:
+    M = as_matrix(value, name)
+    if M.shape[1] != n or M.shape[0] == 0:
+        raise ValueError(f"{name} must have shape (k, {n}) with k >= 1, got {M.shape}")
+    return M
+
+
+def _count(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def _gram_norm(H: np.ndarray) -> float:
+    """||H^T H||_2 = ||H||_2^2, from the small Gram matrix."""
+    if H.shape[1] == 0:
+        return 0.0
+    return float(np.linalg.eigvalsh(H.T @ H)[-1]) if H.shape[1] > 1 else float(H[:, 0] @ H[:, 0])
+
+
+# --- building blocks ------------------------------------------------------------------------
+
+
+def orthonormal_basis(X: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
+    """Q (n, j) orthonormal with range(Q) = the numerical range of X (n, k): SVD of its R."""
+    if X.shape[1] == 0:
+        return X
+    Q, R = np.linalg.qr(X)
+    U, s, _ = np.linalg.svd(R)
+    keep = s > rtol * s[0] if s.size and s[0] > 0 else np.zeros(s.shape, bool)
+    return Q @ U[:, keep]
+
+
+def compress_columns(Z: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
+    """Z' (n, j), j <= k, with ``Z' Z'^T ~ Z Z^T``: singular values of Z below rtol * s_max
+    are dropped (relative error <= rtol^2 in ``Z Z^T``); columns by decreasing norm."""
+    if Z.shape[1] == 0:
+        return Z
+    Q, R = np.linalg.qr(Z)
+    U, s, _ = np.linalg.svd(R)
+    keep = s > rtol * s[0] if s[0] > 0 else np.zeros(s.shape, bool)
+    return Q @ (U[:, keep] * s[keep])
+
+
+class _ShiftedSolver:
+    """Solves with ``F + p G`` by one sparse LU per shift (complex only for complex p)."""
+
+    def __init__(self, F, G):
+        self.F, self.G = F, G
+
+    def __call__(self, p: complex, rhs: np.ndarray) -> np.ndarray:
+        M = self.F + (p.real if p.imag == 0 else p) * self.G
+        try:
+            lu = scipy.sparse.linalg.splu(M.tocsc())
+        except RuntimeError as exc:
+            raise ValueError(f"F + p G is singular for the shift p = {p:.6g}: {exc}") from exc
+        return lu.solve(rhs.astype(M.dtype))
+
+
+@dataclass(frozen=True)
+class SpectralProjector:
+    """``Pi_r = I - Vr (Wl^T G Vr)^-1 Wl^T G`` and ``Pi_l = I - G Vr (Wl^T G Vr)^-1 Wl^T``.
+
+    Vr, Wl (n, k): right and left eigenvector bases of the pencil (F, G) for the eigenvalues
+    taken out (the deflated ones). Each application costs O(n k).
+    """
+
+    Vr: np.ndarray
+    WlG: np.ndarray  # (k, n) = Wl^T G
+    GVr: np.ndarray  # (n, k) = G Vr
+    Wl: np.ndarray
+    inner: np.ndarray  # LU of (Wl^T G Vr)
+
+    @classmethod
+    def build(cls, Vr, Wl, G) -> SpectralProjector:
+        GVr = np.asarray(G @ Vr)
+        WlG = np.asarray(G.T @ Wl).T
+        M = Wl.T @ GVr
+        if np.linalg.cond(M) > 1e10:
+            raise ValueError(
+                "deflation bases are not biorthogonalizable: Wm^T E Vm is singular "
+                f"(condition {np.linalg.cond(M):.3g})"
+            )
+        return cls(Vr, WlG, GVr, Wl, scipy.linalg.lu_factor(M))
+
+    def right(self, X: np.ndarray) -> np.ndarray:
+        """Pi_r X."""
+        return X - self.Vr @ scipy.linalg.lu_solve(self.inner, self.WlG @ X)
+
+    def left(self, X: np.ndarray) -> np.ndarray:
+        """Pi_l X."""
+        return X - self.GVr @ scipy.linalg.lu_solve(self.inner, self.Wl.T @ X)
+
+
+def _deflation(deflation, F, G, transpose: bool) -> SpectralProjector | None:
+    if deflation is None:
+        return None
+    try:
+        Vm, Wm = deflation
+    except (TypeError, ValueError) as exc:
+        raise ValueError("deflation must be a pair (Vm, Wm) of (n, k) arrays") from exc
+    n = F.shape[0]
+    Vm, Wm = _columns(Vm, "deflation Vm", n), _columns(Wm, "deflation Wm", n)
+    if Vm.shape != Wm.shape:
+        raise ValueError(f"deflation Vm and Wm must have equal shapes, got {Vm.shape}, {Wm.shape}")
+    # the right eigenvectors of (A^T, E^T) are the left ones of (A, E)
+    return SpectralProjector.build(Wm, Vm, G) if transpose else SpectralProjector.build(Vm, Wm, G)
+
+
+def _ritz_shifts(F, G, basis: np.ndarray) -> np.ndarray:
+    """Stable Ritz values of (F, G) on range(basis), one of each conjugate pair (Im >= 0),
+    ordered by decreasing |Re|; empty when none is stable."""
+    Q = orthonormal_basis(basis)
+    if Q.shape[1] == 0:
+        return np.zeros(0, complex)
+    theta = scipy.linalg.eigvals(Q.T @ np.asarray(F @ Q), Q.T @ np.asarray(G @ Q))
+    theta = theta[np.isfinite(theta)]
+    scale = np.abs(theta).max(initial=0.0)
+    theta = theta[(theta.real < -1e3 * _EPS * scale) & (theta.imag >= 0)]
+    return theta[np.argsort(theta.real)]
+
+
+def _real_block(V: np.ndarray) -> np.ndarray:
+    return V.real if not np.iscomplexobj(V) else np.hstack([V.real, V.imag])
+
+
+# --- LR-ADI ---------------------------------------------------------------------------------
+
+
+def lyapunov_lr_adi(
+    A, B, *, E=None, transpose: bool = False, tol: float = 1e-10, max_iter: int = 300,
+    shifts="projection", deflation=None, compress_tol: float | None = 1e-12,
+) -> LowRankFactor:
+    """Low-rank factor of the solution of ``A X E^T + E X A^T + B B^T = 0`` by LR-ADI.
+
+    ``transpose=True`` solves ``A^T X E + E^T X A + B B^T = 0`` (pass ``C^T`` as B for the
+    observability Gramian).
+
+    Parameters
+    ----------
+    A, E : (n, n) scipy.sparse or dense; the pencil must be stable (or deflated). E None = I.
+    B : (n, m) dense right-hand-side factor.
+    tol : stop when ``||W_k^T W_k||_2 / ||B^T B||_2 <= tol`` (W_k the residual factor).
+    max_iter : largest number of shifted solves; on reaching it a ReductionWarning is issued and
+        the factor returned with ``converged=False``.
+    shifts : "projection" (module docstring) or an array of shifts with Re < 0 (cycled; a complex
+        one must be followed by its conjugate).
+    deflation : optional (Vm, Wm), (n, k) right/left eigenvector bases of eigenvalues of (A, E)
+        to be taken out (marginal ones, as the Burgers mean mode). Then the stable part is solved:
+        B is replaced by ``Pi_l B`` and each ADI block projected by ``Pi_r`` (see
+        ``SpectralProjector``), so ``Z`` spans a subspace with ``Wm^T E Z = 0`` (for
+        ``transpose=True``: ``Vm^T E^T Z = 0``). A is never shifted.
+    compress_tol : relative singular-value cut-off for the final column compression (None: off).
+
+    Returns
+    -------
+    LowRankFactor with Z (n, k) real.
+    """
+    F, G = pencil(A, E, transpose)
+    n = F.shape[0]
+    H = _columns(B, "B", n)
+    tol = check_positive(tol, "tol")
+    max_iter = _count(max_iter, "max_iter")
+    projector = _deflation(deflation, F, G, transpose)
+    if projector is not None:
+        H = projector.left(H)
+    schedule = _ShiftSchedule(F, G, shifts, H if projector is None else projector.right(H))
+    solve = _ShiftedSolver(F, G)
+    W, blocks, norms, used = H.copy(), [], [], []
+    rhs_norm = _gram_norm(H)
+    if rhs_norm == 0.0:
+        return LowRankFactor(np.zeros((n, 0)), np.zeros(0), 0, np.zeros(0, complex), True)
+    converged = False
+    while len(used) < max_iter:
+        p = schedule.next()
+        V = solve(p, W)
+        if projector is not None:
+            V = projector.right(V)
+        block, W = _adi_step(p, V, W, G)
+        blocks.append(block)
+        used.append(p)
+        norms.append(_gram_norm(W) / rhs_norm)
+        schedule.observe(V)
+        if norms[-1] <= tol:
+            converged = True
+            break
+    if not converged:
+        warnings.warn(
+            f"LR-ADI did not reach tol={tol:g} in {max_iter} steps (residual {norms[-1]:.3g}); "
+            "is the pencil stable, or are its marginal eigenvalues deflated?",
+            ReductionWarning,
+            stacklevel=2,
+        )
+    Z = np.hstack(blocks)
+    if compress_tol is not None:
+        Z = compress_columns(Z, compress_tol)
+    return LowRankFactor(Z, np.array(norms), len(used), np.array(used, complex), converged)
+
+
+def _adi_step(p: complex, V: np.ndarray, W: np.ndarray, G) -> tuple[np.ndarray, np.ndarray]:
+    """One real step (p real) or the real double step of a pair (p, conj p): (Z block, new W)."""
+    if p.imag == 0:
+        V = V.real
+        return np.sqrt(-2.0 * p.real) * V, W - 2.0 * p.real * np.asarray(G @ V)
+    gamma, delta = 2.0 * np.sqrt(-p.real), p.real / p.imag
+    Vr = V.real + delta * V.imag
+    block = np.hstack([gamma * Vr, gamma * np.sqrt(delta**2 + 1.0) * V.imag])
+    return block, W - 4.0 * p.real * np.asarray(G @ Vr)
+
+
+class _ShiftSchedule:
+    """Projection shifts, recomputed from the latest block when a batch is used up (the last
+    batch is reused when the new one holds no stable value), or a cycled user array."""
+
+    def __init__(self, F, G, shifts, start: np.ndarray):
+        self.F, self.G, self.latest = F, G, None
+        self.adaptive = isinstance(shifts, str)
+        if self.adaptive:
+            if shifts != "projection":
+                raise ValueError(f"shifts must be 'projection' or an array, got {shifts!r}")
+            self.batch = _ritz_shifts(F, G, start)
+            if not self.batch.size:
+                raise ValueError(
+                    "no stable Ritz value of (A, E) on span(B) to start LR-ADI: is the pencil "
+                    "stable, or are its marginal eigenvalues deflated?"
+                )
+        else:
+            arr = np.atleast_1d(np.asarray(shifts, dtype=complex))
+            if arr.ndim != 1 or arr.size == 0 or not (arr.real < 0).all():
+                raise ValueError("shifts must be 'projection' or a 1-D array with all Re < 0")
+            self.batch = arr[arr.imag >= 0]  # a pair (p, conj p) is one double step
+        self.queue = list(self.batch)
+
+    def next(self) -> complex:
+        if not self.queue:
+            if self.adaptive:
+                fresh = _ritz_shifts(self.F, self.G, self.latest)
+                self.batch = fresh if fresh.size else self.batch
+            self.queue = list(self.batch)
+        return complex(self.queue.pop(0))
+
+    def observe(self, V: np.ndarray) -> None:
+        self.latest = _real_block(V)
+
+
+def lyapunov_residual_norm(A, E, Z, B, *, transpose: bool = False) -> float:
+    """``||A Z Z^T E^T + E Z Z^T A^T + B B^T||_2 / ||B^T B||_2`` without n x n matrices.
+
+    ``transpose=True``: the residual of ``A^T X E + E^T X A + B B^T``. Z (n, k), B (n, m).
+    The residual is ``U M U^T`` with ``U = [F Z, G Z, B]``; with ``U = Q T`` its 2-norm is that
+    of the small ``T M T^T`` (O(n (2k + m)^2)).
+    """
+    F, G = pencil(A, E, transpose)
+    n = F.shape[0]
+    Z, H = _columns(Z, "Z", n), _columns(B, "B", n)
+    k, m = Z.shape[1], H.shape[1]
+    U = np.hstack([np.asarray(F @ Z), np.asarray(G @ Z), H])
+    M = np.zeros((2 * k + m,) * 2)
+    M[:k, k:2 * k] = M[k:2 * k, :k] = np.eye(k)
+    M[2 * k:, 2 * k:] = np.eye(m)
+    return _small_norm(U, M) / _gram_norm(H)
+
+
+def _small_norm(U: np.ndarray, M: np.ndarray) -> float:
+    """||U M U^T||_2 for U (n, j), symmetric M (j, j)."""
+    T = np.linalg.qr(U, mode="r")
+    return float(np.abs(np.linalg.eigvalsh(T @ M @ T.T)).max())
+
+
+# --- RADI -----------------------------------------------------------------------------------
+
+
+def _riccati_forms(A, B, C, E, R, transpose: bool):
+    """(F, G, Q, H) of the F-form, R (weight of the quadratic term) folded into Q."""
+    F, G = pencil(A, E, transpose)
+    n = F.shape[0]
+    B, C = _columns(B, "B", n), _rows(C, "C", n)
+    if transpose:  # control: A^T X E + E^T X A - E^T X B R^-1 B^T X E + C^T C = 0
+        quad, rhs = B, C.T
+    else:  # filter: A X E^T + E X A^T - E X C^T R^-1 C X E^T + B B^T = 0
+        quad, rhs = C.T, B
+    L = np.linalg.cholesky(check_spd(R, "R", quad.shape[1]))
+    return F, G, scipy.linalg.solve_triangular(L, quad.T, lower=True).T, rhs
+
+
+def riccati_lr_radi(
+    A, B, C, *, E=None, R=None, transpose: bool = False, tol: float = 1e-10,
+    max_iter: int = 300, compress_tol: float | None = 1e-12,
+) -> LowRankFactor:
+    """Stabilizing low-rank Riccati solution ``X ~ Z Z^T`` by RADI.
+
+    ``transpose=False`` (filter): ``A X E^T + E X A^T - E X C^T R^-1 C X E^T + B B^T = 0``;
+    ``transpose=True`` (control): ``A^T X E + E^T X A - E^T X B R^-1 B^T X E + C^T C = 0``.
+
+    Parameters
+    ----------
+    A, E : (n, n) scipy.sparse or dense (E None = I). A may be marginal or unstable.
+    B : (n, m), C : (p, n) dense. R : SPD weight, (p, p) for the filter, (m, m) for the control
+        form; identity when None.
+    tol : stop when ``||R_k^T R_k||_2 / ||H^T H||_2 <= tol`` (H = B, resp. C^T; ``R_k R_k^T`` is
+        the residual of the current iterate).
+
+    Returns
+    -------
+    LowRankFactor with Z (n, k) and ``feedback`` K (``E X C^T R^-1/2`` resp. ``E^T X B R^-1/2``).
+
+    Raises
+    ------
+    ValueError when RADI does not converge in max_iter steps or diverges, which it does when
+    no stabilizing solution exists ((A, B) not stabilizable or (A, C) not detectable).
+    """
+    F, G, Q, H = _riccati_forms(A, B, C, E, R, transpose)
+    tol = check_positive(tol, "tol")
+    max_iter = _count(max_iter, "max_iter")
+    n = F.shape[0]
+    rhs_norm = _gram_norm(H)
+    if rhs_norm == 0.0:
+        z = np.zeros((n, 0))
+        return LowRankFactor(z, np.zeros(0), 0, np.zeros(0, complex), True, np.zeros(Q.shape))
+    solve = _ShiftedSolver(F, G)
+    Res, K = H.copy(), np.zeros(Q.shape)
+    blocks, norms, used, recent = [], [], [], [H]
+    while len(used) < max_iter:
+        s = _hamiltonian_shift(F, G, Q, K, Res, recent)
+        pair = [s] if s.imag == 0 else [s, np.conj(s)]
+        Zc = []
+        for sigma in pair:
+            V, Res, K = _radi_step(solve, sigma, Res, K, Q, G)
+            Zc.append(V)
+            used.append(sigma)
+        Zc = np.hstack(Zc)
+        if np.iscomplexobj(Zc):
+            Res, K = Res.real, K.real
+        blocks.append(_real_block(Zc))
+        recent = (recent + [blocks[-1]])[-2:]
+        norms.append(_gram_norm(Res) / rhs_norm)
+        if not np.isfinite(norms[-1]) or norms[-1] > 1e12:
+            break
+        if norms[-1] <= tol:
+            Z = np.hstack(blocks)
+            if compress_tol is not None:
+                Z = compress_columns(Z, compress_tol)
+            return LowRankFactor(Z, np.array(norms), len(used), np.array(used), True, K)
+    raise ValueError(
+        f"RADI did not converge: relative Riccati residual {norms[-1]:.3g} > tol={tol:g} after "
+        f"{len(used)} steps; no stabilizing solution ((A, B) not stabilizable or (A, C) not "
+        "detectable?) or max_iter too small"
+    )
+
+
+def _radi_step(solve, sigma: complex, Res, K, Q, G):
+    """One RADI step: (factor block V Y^-1/2, new residual factor, new feedback)."""
+    scale = np.sqrt(-2.0 * sigma.real)
+    S = solve(sigma, np.hstack([Res, K]))  # (F + s G)^-1 [Res, K]
+    SR, SK = S[:, :Res.shape[1]], S[:, Res.shape[1]:]
+    # Sherman-Morrison-Woodbury for (F + s G - K Q^T)^-1 Res
+    small = np.eye(Q.shape[1]) - Q.T @ SK
+    V = scale * (SR + SK @ np.linalg.solve(small, Q.T @ SR))
+    VQ = V.conj().T @ Q
+    Y = np.eye(V.shape[1]) - (VQ @ VQ.conj().T) / (2.0 * sigma.real)
+    L = np.linalg.cholesky(Y)
+    Vt = scipy.linalg.solve_triangular(L, V.conj().T, lower=True).conj().T  # V L^-H
+    GVt = np.asarray(G @ Vt)
+    Lh_inv = scipy.linalg.solve_triangular(L, np.eye(L.shape[0]), lower=True)  # L^-1
+    Res = Res + scale * GVt @ Lh_inv
+    K = K + GVt @ (scipy.linalg.solve_triangular(L, VQ, lower=True))
+    return Vt, Res, K
+
+
+def _hamiltonian_shift(F, G, Q, K, Res, recent) -> complex:
+    """Residual Hamiltonian shift: the stable eigenvalue of the residual equation's Hamiltonian,
+    projected onto the latest blocks, with the largest X-part of its eigenvector."""
+    U = orthonormal_basis(np.hstack(recent))
+    Gp = U.T @ np.asarray(G @ U)
+    Fp = U.T @ np.asarray(F @ U) - (U.T @ K) @ (Q.T @ U)
+    Qp, Hp = U.T @ Q, np.linalg.solve(Gp, U.T @ Res)
+    At = np.linalg.solve(Gp, Fp)  # closed loop of the projected residual equation
+    k = At.shape[0]
+    Ham = np.block([[At.T, -Qp @ Qp.T], [-Hp @ Hp.T, -At]])
+    lam, vec = scipy.linalg.eig(Ham)
+    stable = np.isfinite(lam) & (lam.real < 0)
+    if not stable.any():
+        raise ValueError(
+            "RADI: the projected Hamiltonian has no stable eigenvalue (no stabilizing solution: "
+            "(A, B) not stabilizable or (A, C) not detectable?)"
+        )
+    lam, vec = lam[stable], vec[:, stable]
+    weight = np.linalg.norm(vec[k:], axis=0) / np.linalg.norm(vec, axis=0)
+    s = complex(lam[np.argmax(weight)])
+    return complex(s.real, 0.0) if abs(s.imag) <= 1e-8 * abs(s) else s
+
+
+def riccati_residual_norm(
+    A, B, C, Z, *, E=None, R=None, transpose: bool = False
+) -> float:
+    """Relative 2-norm of the Riccati residual of ``X = Z Z^T``, without n x n matrices.
+
+    Filter (``transpose=False``): ``A X E^T + E X A^T - E X C^T R^-1 C X E^T + B B^T``, relative
+    to ``||B^T B||_2``; control (``transpose=True``): ``A^T X E + E^T X A - E^T X B R^-1 B^T X E
+    + C^T C``, relative to ``||C C^T||_2``. Z (n, k).
+    """
+    F, G, Q, H = _riccati_forms(A, B, C, E, R, transpose)
+    Z = _columns(Z, "Z", F.shape[0])
+    k, m = Z.shape[1], H.shape[1]
+    ZQ = Z.T @ Q
+    M = np.zeros((2 * k + m,) * 2)
+    M[:k, k:2 * k] = M[k:2 * k, :k] = np.eye(k)
+    M[k:2 * k, k:2 * k] = -ZQ @ ZQ.T
+    M[2 * k:, 2 * k:] = np.eye(m)
+    U = np.hstack([np.asarray(F @ Z), np.asarray(G @ Z), H])
+    return _small_norm(U, M) / _gram_norm(H)
