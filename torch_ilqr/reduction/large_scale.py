@@ -198,6 +198,7 @@ def _at_order(full: Projection, order: int) -> Projection:
 def low_rank_balanced_truncation(
     A, B, C, order: int, *, E=None, tol: float = 1e-10, stability_tol: float = 1e-12,
     rank_tol: float = 1e-12, max_iter: int = 300, num_eigs: int = 6,
+    compress_tol: float | None = 1e-8,
 ) -> Projection:
     """Balanced truncation of ``E x' = A x + B u, y = C x`` by LR-ADI factors.
 
@@ -211,7 +212,9 @@ def low_rank_balanced_truncation(
         exactly (module docstring). Smaller than the dense default 1e-8 because ``||A||``
         grows like n^2 for diffusion: at n = 10^5 the slowest stable Burgers mode,
         ``-eps (2 pi)^2 ~ -0.02``, would count as marginal with 1e-8.
-    rank_tol : relative cut-off for the singular values of ``Lo^T E Rc`` (and factor compression).
+    rank_tol : relative cut-off for the singular values of ``Lo^T E Rc``.
+    compress_tol : relative singular-value cut-off of the factor compression (``compress_columns``);
+        None keeps the raw ADI factors.
     num_eigs : eigenvalues near 0 computed at first (doubled while all are marginal).
 
     Returns
@@ -228,7 +231,7 @@ def low_rank_balanced_truncation(
     lam, Vm, Wm = marginal_eigenspaces(A, E, threshold, num_eigs)
     _warn_unstable(lam, threshold)
     deflation = (Vm, Wm) if lam.size else None
-    adi = dict(E=E, tol=tol, max_iter=max_iter, deflation=deflation, compress_tol=rank_tol)
+    adi = dict(E=E, tol=tol, max_iter=max_iter, deflation=deflation, compress_tol=compress_tol)
     Rc = _converged(lyapunov_lr_adi(A, B, **adi), "controllability")
     Lo = _converged(lyapunov_lr_adi(A, C.T, transpose=True, **adi), "observability")
     exact_W = np.linalg.solve(Vm.T @ np.asarray(E.T @ Wm), Wm.T).T if lam.size else Wm
@@ -259,6 +262,7 @@ def _check_stabilizable(A, B, C, E, stability_tol: float, num_eigs: int) -> None
 def low_rank_lqg_balanced_truncation(
     A, B, C, order: int, *, R=None, E=None, tol: float = 1e-10, rank_tol: float = 1e-12,
     max_iter: int = 300, stability_tol: float = 1e-12, num_eigs: int = 6,
+    compress_tol: float | None = 1e-8,
 ) -> Projection:
     """LQG balanced truncation of ``E x' = A x + B u, y = C x`` by RADI factors.
 
@@ -269,7 +273,8 @@ def low_rank_lqg_balanced_truncation(
 
     Parameters
     ----------
-    A, E, B, C, order, tol, rank_tol, max_iter : as in ``low_rank_balanced_truncation``.
+    A, E, B, C, order, tol, rank_tol, max_iter, stability_tol, num_eigs, compress_tol : as in
+        ``low_rank_balanced_truncation`` (stability_tol, num_eigs: for the PBH test only).
     R : (m, m) SPD input weight of the control equation; identity when None.
 
     Returns
@@ -282,7 +287,7 @@ def low_rank_lqg_balanced_truncation(
     R = check_spd(R, "R", B.shape[1])
     rank_tol = check_positive(rank_tol, "rank_tol")
     _check_stabilizable(A, B, C, E, check_positive(stability_tol, "stability_tol"), num_eigs)
-    radi = dict(E=E, tol=tol, max_iter=max_iter, compress_tol=rank_tol)
+    radi = dict(E=E, tol=tol, max_iter=max_iter, compress_tol=compress_tol)
     Rc = riccati_lr_radi(A, B, C, transpose=False, **radi).Z
     Lo = riccati_lr_radi(A, B, C, R=R, transpose=True, **radi).Z
     empty = np.zeros((A.shape[0], 0))

@@ -137,25 +137,38 @@ def _gram_norm(H: np.ndarray) -> float:
 # --- building blocks ------------------------------------------------------------------------
 
 
-def orthonormal_basis(X: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
-    """Q (n, j) orthonormal with range(Q) = the numerical range of X (n, k): SVD of its R."""
-    if X.shape[1] == 0:
-        return X
-    Q, R = np.linalg.qr(X)
-    U, s, _ = np.linalg.svd(R)
-    keep = s > rtol * s[0] if s.size and s[0] > 0 else np.zeros(s.shape, bool)
-    return Q @ U[:, keep]
+def _gram_eigh(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (descending, clipped at 0) and eigenvectors of ``X^T X`` (k, k)."""
+    w, U = np.linalg.eigh(X.T @ X)
+    return np.maximum(w[::-1], 0.0), U[:, ::-1]
 
 
-def compress_columns(Z: np.ndarray, rtol: float = 1e-12) -> np.ndarray:
-    """Z' (n, j), j <= k, with ``Z' Z'^T ~ Z Z^T``: singular values of Z below rtol * s_max
-    are dropped (relative error <= rtol^2 in ``Z Z^T``); columns by decreasing norm."""
+def orthonormal_basis(X: np.ndarray, rtol: float = 1e-7) -> np.ndarray:
+    """Q (n, j) with orthonormal columns spanning the directions of X (n, k) whose singular
+    values exceed ``rtol * s_max`` (by the Gram matrix, twice for orthogonality to rounding)."""
+    Q = X
+    for _ in range(2):
+        if Q.shape[1] == 0:
+            return Q
+        w, U = _gram_eigh(Q)
+        keep = w > rtol**2 * w[0] if w[0] > 0 else np.zeros(w.shape, bool)
+        Q = (Q @ U[:, keep]) / np.sqrt(w[keep])
+        rtol = 1e-7  # the second pass only re-orthogonalizes
+    return Q
+
+
+def compress_columns(Z: np.ndarray, rtol: float = 1e-8) -> np.ndarray:
+    """Z' (n, j), j <= k, with ``Z' Z'^T ~ Z Z^T``: the singular directions of Z (n, k) with
+    singular values below ``rtol * s_max`` are dropped, so ``||Z Z^T - Z' Z'^T||_2 <=
+    (rtol^2 + O(eps)) ||Z||_2^2``. ``Z' = Z U`` with U from the eigenvectors of ``Z^T Z``
+    (O(n k^2) in one level-3 product; a QR is ~10x slower at n = 10^5). The Gram matrix resolves
+    singular values down to ~sqrt(eps) s_max, so rtol below ~1e-8 compresses little.
+    Columns by decreasing norm."""
     if Z.shape[1] == 0:
         return Z
-    Q, R = np.linalg.qr(Z)
-    U, s, _ = np.linalg.svd(R)
-    keep = s > rtol * s[0] if s[0] > 0 else np.zeros(s.shape, bool)
-    return Q @ (U[:, keep] * s[keep])
+    w, U = _gram_eigh(Z)
+    keep = w > rtol**2 * w[0] if w[0] > 0 else np.zeros(w.shape, bool)
+    return Z @ U[:, keep]
 
 
 class _ShiftedSolver:
@@ -245,7 +258,7 @@ def _real_block(V: np.ndarray) -> np.ndarray:
 
 def lyapunov_lr_adi(
     A, B, *, E=None, transpose: bool = False, tol: float = 1e-10, max_iter: int = 300,
-    shifts="projection", deflation=None, compress_tol: float | None = 1e-12,
+    shifts="projection", deflation=None, compress_tol: float | None = 1e-8,
 ) -> LowRankFactor:
     """Low-rank factor of the solution of ``A X E^T + E X A^T + B B^T = 0`` by LR-ADI.
 
@@ -307,10 +320,17 @@ def lyapunov_lr_adi(
             ReductionWarning,
             stacklevel=2,
         )
+    return LowRankFactor(
+        _assemble(blocks, compress_tol), np.array(norms), len(used), np.array(used, complex),
+        converged,
+    )
+
+
+def _assemble(blocks: list, compress_tol: float | None) -> np.ndarray:
+    """The factor from its blocks (emptying the list to free them), compressed."""
     Z = np.hstack(blocks)
-    if compress_tol is not None:
-        Z = compress_columns(Z, compress_tol)
-    return LowRankFactor(Z, np.array(norms), len(used), np.array(used, complex), converged)
+    blocks.clear()
+    return Z if compress_tol is None else compress_columns(Z, compress_tol)
 
 
 def _adi_step(p: complex, V: np.ndarray, W: np.ndarray, G) -> tuple[np.ndarray, np.ndarray]:
@@ -401,7 +421,7 @@ def _riccati_forms(A, B, C, E, R, transpose: bool):
 
 def riccati_lr_radi(
     A, B, C, *, E=None, R=None, transpose: bool = False, tol: float = 1e-10,
-    max_iter: int = 300, compress_tol: float | None = 1e-12,
+    max_iter: int = 300, compress_tol: float | None = 1e-8,
 ) -> LowRankFactor:
     """Stabilizing low-rank Riccati solution ``X ~ Z Z^T`` by RADI.
 
@@ -453,9 +473,7 @@ def riccati_lr_radi(
         if not np.isfinite(norms[-1]) or norms[-1] > 1e12:
             break
         if norms[-1] <= tol:
-            Z = np.hstack(blocks)
-            if compress_tol is not None:
-                Z = compress_columns(Z, compress_tol)
+            Z = _assemble(blocks, compress_tol)
             return LowRankFactor(Z, np.array(norms), len(used), np.array(used), True, K)
     raise ValueError(
         f"RADI did not converge: relative Riccati residual {norms[-1]:.3g} > tol={tol:g} after "
