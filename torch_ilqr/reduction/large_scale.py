@@ -37,7 +37,7 @@ import scipy.sparse.linalg
 from torch_ilqr.reduction._checks import as_matrix, check_order, check_positive, check_spd
 from torch_ilqr.reduction.low_rank import (
     as_sparse_square,
-    lyapunov_lr_adi,
+    gramian_factors_lr_adi,
     orthonormal_basis,
     riccati_lr_radi,
 )
@@ -231,9 +231,11 @@ def low_rank_balanced_truncation(
     lam, Vm, Wm = marginal_eigenspaces(A, E, threshold, num_eigs)
     _warn_unstable(lam, threshold)
     deflation = (Vm, Wm) if lam.size else None
-    adi = dict(E=E, tol=tol, max_iter=max_iter, deflation=deflation, compress_tol=compress_tol)
-    Rc = _converged(lyapunov_lr_adi(A, B, **adi), "controllability")
-    Lo = _converged(lyapunov_lr_adi(A, C.T, transpose=True, **adi), "observability")
+    controllability, observability = gramian_factors_lr_adi(
+        A, B, C, E=E, tol=tol, max_iter=max_iter, deflation=deflation, compress_tol=compress_tol
+    )
+    Rc = _converged(controllability, "controllability")
+    Lo = _converged(observability, "observability")
     exact_W = np.linalg.solve(Vm.T @ np.asarray(E.T @ Wm), Wm.T).T if lam.size else Wm
     full = _square_root(Rc, Lo, E, Vm, exact_W, "bt", rank_tol, lam)
     return _at_order(full, order)

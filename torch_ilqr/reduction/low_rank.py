@@ -172,18 +172,27 @@ def compress_columns(Z: np.ndarray, rtol: float = 1e-8) -> np.ndarray:
 
 
 class _ShiftedSolver:
-    """Solves with ``F + p G`` by one sparse LU per shift (complex only for complex p)."""
+    """Solves with ``F + p G`` or its transpose by one sparse LU per shift (complex only for a
+    complex p); the LU of the latest shift is kept, so both Gramians of a BT share it."""
 
     def __init__(self, F, G):
         self.F, self.G = F, G
+        self.shift, self.lu = None, None
 
-    def __call__(self, p: complex, rhs: np.ndarray) -> np.ndarray:
-        M = self.F + (p.real if p.imag == 0 else p) * self.G
-        try:
-            lu = scipy.sparse.linalg.splu(M.tocsc())
-        except RuntimeError as exc:
-            raise ValueError(f"F + p G is singular for the shift p = {p:.6g}: {exc}") from exc
-        return lu.solve(rhs.astype(M.dtype))
+    def _factor(self, p: complex):
+        if p != self.shift:
+            M = self.F + (p.real if p.imag == 0 else p) * self.G
+            try:
+                self.lu = scipy.sparse.linalg.splu(M.tocsc())
+            except RuntimeError as exc:
+                raise ValueError(f"F + p G is singular for the shift p = {p:.6g}: {exc}") from exc
+            self.shift = p
+        return self.lu
+
+    def __call__(self, p: complex, rhs: np.ndarray, transpose: bool = False) -> np.ndarray:
+        lu = self._factor(p)
+        dtype = np.complex128 if p.imag != 0 or np.iscomplexobj(rhs) else np.float64
+        return lu.solve(np.asarray(rhs, dtype=dtype), trans="T" if transpose else "N")
 
 
 @dataclass(frozen=True)
@@ -256,6 +265,20 @@ def _real_block(V: np.ndarray) -> np.ndarray:
 # --- LR-ADI ---------------------------------------------------------------------------------
 
 
+_ADI_PARAMETERS = """    tol : stop when ``||W_k^T W_k||_2 / ||B^T B||_2 <= tol`` (W_k the residual factor).
+    max_iter : largest number of shifted solves; on reaching it a ReductionWarning is issued and
+        the factor returned with ``converged=False``.
+    shifts : "projection" (module docstring) or an array of shifts with Re < 0 (cycled; a complex
+        one must be followed by its conjugate).
+    deflation : optional (Vm, Wm), (n, k) right/left eigenvector bases of eigenvalues of (A, E)
+        to be taken out (marginal ones, as the Burgers mean mode). Then the stable part is solved:
+        B is replaced by ``Pi_l B`` and each ADI block projected by ``Pi_r`` (see
+        ``SpectralProjector``), so ``Z`` spans a subspace with ``Wm^T E Z = 0`` (for
+        ``transpose=True``: ``Vm^T E^T Z = 0``). A is never shifted.
+    compress_tol : relative singular-value cut-off of the final ``compress_columns`` (None: off).
+"""
+
+
 def lyapunov_lr_adi(
     A, B, *, E=None, transpose: bool = False, tol: float = 1e-10, max_iter: int = 300,
     shifts="projection", deflation=None, compress_tol: float | None = 1e-8,
@@ -269,61 +292,108 @@ def lyapunov_lr_adi(
     ----------
     A, E : (n, n) scipy.sparse or dense; the pencil must be stable (or deflated). E None = I.
     B : (n, m) dense right-hand-side factor.
-    tol : stop when ``||W_k^T W_k||_2 / ||B^T B||_2 <= tol`` (W_k the residual factor).
-    max_iter : largest number of shifted solves; on reaching it a ReductionWarning is issued and
-        the factor returned with ``converged=False``.
-    shifts : "projection" (module docstring) or an array of shifts with Re < 0 (cycled; a complex
-        one must be followed by its conjugate).
-    deflation : optional (Vm, Wm), (n, k) right/left eigenvector bases of eigenvalues of (A, E)
-        to be taken out (marginal ones, as the Burgers mean mode). Then the stable part is solved:
-        B is replaced by ``Pi_l B`` and each ADI block projected by ``Pi_r`` (see
-        ``SpectralProjector``), so ``Z`` spans a subspace with ``Wm^T E Z = 0`` (for
-        ``transpose=True``: ``Vm^T E^T Z = 0``). A is never shifted.
-    compress_tol : relative singular-value cut-off for the final column compression (None: off).
-
+""" + _ADI_PARAMETERS + """
     Returns
     -------
     LowRankFactor with Z (n, k) real.
     """
-    F, G = pencil(A, E, transpose)
+    F, G = pencil(A, E, False)
+    run = _AdiRun.start(F, G, _columns(B, "B", F.shape[0]), transpose, deflation)
+    return _adi(F, G, [run], tol, max_iter, shifts, compress_tol)[0]
+
+
+def gramian_factors_lr_adi(
+    A, B, C, *, E=None, tol: float = 1e-10, max_iter: int = 300, shifts="projection",
+    deflation=None, compress_tol: float | None = 1e-8,
+) -> tuple[LowRankFactor, LowRankFactor]:
+    """Both Gramian factors of ``E x' = A x + B u, y = C x`` by LR-ADI with shared shifts.
+
+    ``A P E^T + E P A^T + B B^T = 0`` and ``A^T Q E + E^T Q A + C^T C = 0`` run in lockstep:
+    one sparse LU of ``A + p E`` per shift serves both (the second solves with its transpose),
+    which halves the factorizations, the dominant cost for large n. Projection shifts come from
+    the latest blocks of both. B (n, m), C (p, n); other parameters as in ``lyapunov_lr_adi``.
+    Each factor stops at its own tolerance.
+    """
+    F, G = pencil(A, E, False)
     n = F.shape[0]
-    H = _columns(B, "B", n)
+    runs = [_AdiRun.start(F, G, _columns(B, "B", n), False, deflation),
+            _AdiRun.start(F, G, _rows(C, "C", n).T, True, deflation)]
+    return tuple(_adi(F, G, runs, tol, max_iter, shifts, compress_tol))
+
+
+gramian_factors_lr_adi.__doc__ += "\n    Parameters\n    ----------\n" + _ADI_PARAMETERS
+
+
+@dataclass
+class _AdiRun:
+    """State of one LR-ADI iteration on the pencil (F, G), or its transpose."""
+
+    G: object  # G or G^T: the pencil's own G
+    transpose: bool
+    projector: SpectralProjector | None
+    W: np.ndarray
+    rhs_norm: float
+    blocks: list = field(default_factory=list)
+    norms: list = field(default_factory=list)
+    shifts: list = field(default_factory=list)
+    converged: bool = False
+
+    @classmethod
+    def start(cls, F, G, H, transpose, deflation) -> _AdiRun:
+        Fo, Go = (F.T.tocsc(), G.T.tocsc()) if transpose else (F, G)
+        projector = _deflation(deflation, Fo, Go, transpose)
+        if projector is not None:
+            H = projector.left(H)
+        rhs_norm = _gram_norm(H)
+        return cls(Go, transpose, projector, H.copy(), rhs_norm, converged=rhs_norm == 0.0)
+
+    def start_basis(self) -> np.ndarray:
+        return self.W if self.projector is None else self.projector.right(self.W)
+
+    def step(self, solve, p: complex, tol: float) -> np.ndarray:
+        """One (double) step with shift p; returns the real block the shifts learn from."""
+        V = solve(p, self.W, self.transpose)
+        if self.projector is not None:
+            V = self.projector.right(V)
+        block, self.W = _adi_step(p, V, self.W, self.G)
+        self.blocks.append(block)
+        self.shifts.append(p)
+        self.norms.append(_gram_norm(self.W) / self.rhs_norm)
+        self.converged = self.norms[-1] <= tol
+        return _real_block(V)
+
+    def result(self, compress_tol) -> LowRankFactor:
+        Z = _assemble(self.blocks, compress_tol) if self.blocks else np.zeros((self.W.shape[0], 0))
+        return LowRankFactor(
+            Z, np.array(self.norms), len(self.shifts), np.array(self.shifts, complex),
+            self.converged,
+        )
+
+
+def _adi(F, G, runs, tol, max_iter, shifts, compress_tol) -> list[LowRankFactor]:
+    """Step every unconverged run with the shared shift schedule; factors in the same order."""
     tol = check_positive(tol, "tol")
     max_iter = _count(max_iter, "max_iter")
-    projector = _deflation(deflation, F, G, transpose)
-    if projector is not None:
-        H = projector.left(H)
-    schedule = _ShiftSchedule(F, G, shifts, H if projector is None else projector.right(H))
-    solve = _ShiftedSolver(F, G)
-    W, blocks, norms, used = H.copy(), [], [], []
-    rhs_norm = _gram_norm(H)
-    if rhs_norm == 0.0:
-        return LowRankFactor(np.zeros((n, 0)), np.zeros(0), 0, np.zeros(0, complex), True)
-    converged = False
-    while len(used) < max_iter:
+    active = [run for run in runs if not run.converged]
+    if active:
+        start = np.hstack([run.start_basis() for run in active])
+        schedule = _ShiftSchedule(F, G, shifts, start)
+        solve = _ShiftedSolver(F, G)
+    steps = 0
+    while active and steps < max_iter:
         p = schedule.next()
-        V = solve(p, W)
-        if projector is not None:
-            V = projector.right(V)
-        block, W = _adi_step(p, V, W, G)
-        blocks.append(block)
-        used.append(p)
-        norms.append(_gram_norm(W) / rhs_norm)
-        schedule.observe(V)
-        if norms[-1] <= tol:
-            converged = True
-            break
-    if not converged:
+        schedule.observe(np.hstack([run.step(solve, p, tol) for run in active]))
+        active = [run for run in active if not run.converged]
+        steps += 1
+    for run in active:
         warnings.warn(
-            f"LR-ADI did not reach tol={tol:g} in {max_iter} steps (residual {norms[-1]:.3g}); "
-            "is the pencil stable, or are its marginal eigenvalues deflated?",
+            f"LR-ADI did not reach tol={tol:g} in {max_iter} steps (residual "
+            f"{run.norms[-1]:.3g}); is the pencil stable, or are its marginal eigenvalues "
+            "deflated?",
             ReductionWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
-    return LowRankFactor(
-        _assemble(blocks, compress_tol), np.array(norms), len(used), np.array(used, complex),
-        converged,
-    )
+    return [run.result(compress_tol) for run in runs]
 
 
 def _assemble(blocks: list, compress_tol: float | None) -> np.ndarray:
@@ -375,8 +445,8 @@ class _ShiftSchedule:
             self.queue = list(self.batch)
         return complex(self.queue.pop(0))
 
-    def observe(self, V: np.ndarray) -> None:
-        self.latest = _real_block(V)
+    def observe(self, block: np.ndarray) -> None:
+        self.latest = block
 
 
 def lyapunov_residual_norm(A, E, Z, B, *, transpose: bool = False) -> float:
