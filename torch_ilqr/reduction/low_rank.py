@@ -158,17 +158,22 @@ def orthonormal_basis(X: np.ndarray, rtol: float = 1e-7) -> np.ndarray:
 
 
 def compress_columns(Z: np.ndarray, rtol: float = 1e-8) -> np.ndarray:
-    """Z' (n, j), j <= k, with ``Z' Z'^T ~ Z Z^T``: the singular directions of Z (n, k) with
-    singular values below ``rtol * s_max`` are dropped, so ``||Z Z^T - Z' Z'^T||_2 <=
-    (rtol^2 + O(eps)) ||Z||_2^2``. ``Z' = Z U`` with U from the eigenvectors of ``Z^T Z``
-    (O(n k^2) in one level-3 product; a QR is ~10x slower at n = 10^5). The Gram matrix resolves
-    singular values down to ~sqrt(eps) s_max, so rtol below ~1e-8 compresses little.
-    Columns by decreasing norm."""
+    """Z' (n, j), j <= k, with ``Z' Z'^T ~ Z Z^T``, columns by decreasing norm.
+
+    ``Y = Z U`` with U the eigenvectors of ``Z^T Z`` (k, k), so ``Y Y^T = Z Z^T`` exactly; Y's
+    columns are orthogonal and those with norm <= ``rtol * max norm`` are dropped, whence
+    ``||Z Z^T - Z' Z'^T||_2 <= sum of the dropped squared norms <= k rtol^2 ||Z||_2^2``. The
+    norms are measured on the columns of Y (accurate to ~eps ||Z||), not taken from the Gram
+    eigenvalues (accurate only to ~sqrt(eps) ||Z||). One O(n k^2) level-3 product each way; a
+    QR-based compression was ~10x slower at n = 10^5.
+    """
     if Z.shape[1] == 0:
         return Z
-    w, U = _gram_eigh(Z)
-    keep = w > rtol**2 * w[0] if w[0] > 0 else np.zeros(w.shape, bool)
-    return Z @ U[:, keep]
+    Y = Z @ _gram_eigh(Z)[1]
+    norms = np.linalg.norm(Y, axis=0)
+    order = np.argsort(norms)[::-1]
+    keep = order[norms[order] > rtol * norms[order[0]]] if norms[order[0]] > 0 else order[:0]
+    return Y[:, keep]
 
 
 class _ShiftedSolver:
