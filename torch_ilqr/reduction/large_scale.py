@@ -162,7 +162,15 @@ def _converged(factor, what: str):
     return factor.Z
 
 
-def _square_root(Rc, Lo, E, exact_V, exact_W, kind, rank_tol, eigenvalues):
+def _solver_info(first, second) -> dict:
+    return dict(
+        iterations=(first.iterations, second.iterations),
+        residuals=(float(first.residual_norms[-1]) if first.iterations else 0.0,
+                   float(second.residual_norms[-1]) if second.iterations else 0.0),
+    )
+
+
+def _square_root(Rc, Lo, E, exact_V, exact_W, kind, rank_tol, eigenvalues, info):
     """Projection from the factors; the exact block first (``exact_W^T E exact_V = I``)."""
     U, s, Yt = np.linalg.svd(Lo.T @ np.asarray(E @ Rc), full_matrices=False)
     q = int(np.count_nonzero(s > rank_tol * s[0])) if s.size and s[0] > 0 else 0
@@ -179,6 +187,7 @@ def _square_root(Rc, Lo, E, exact_V, exact_W, kind, rank_tol, eigenvalues):
     return Projection(
         right, left, sv, kind, num_exact=k, exact_eigenvalues=eigenvalues,
         gramian_ranks=(Rc.shape[1], Lo.shape[1]), _right=right, _left=left, E=E,
+        solver_info=info,
     )
 
 
@@ -237,7 +246,8 @@ def low_rank_balanced_truncation(
     Rc = _converged(controllability, "controllability")
     Lo = _converged(observability, "observability")
     exact_W = np.linalg.solve(Vm.T @ np.asarray(E.T @ Wm), Wm.T).T if lam.size else Wm
-    full = _square_root(Rc, Lo, E, Vm, exact_W, "bt", rank_tol, lam)
+    info = _solver_info(controllability, observability)
+    full = _square_root(Rc, Lo, E, Vm, exact_W, "bt", rank_tol, lam, info)
     return _at_order(full, order)
 
 
@@ -290,8 +300,11 @@ def low_rank_lqg_balanced_truncation(
     rank_tol = check_positive(rank_tol, "rank_tol")
     _check_stabilizable(A, B, C, E, check_positive(stability_tol, "stability_tol"), num_eigs)
     radi = dict(E=E, tol=tol, max_iter=max_iter, compress_tol=compress_tol)
-    Rc = riccati_lr_radi(A, B, C, transpose=False, **radi).Z
-    Lo = riccati_lr_radi(A, B, C, R=R, transpose=True, **radi).Z
+    filter_ = riccati_lr_radi(A, B, C, transpose=False, **radi)
+    control = riccati_lr_radi(A, B, C, R=R, transpose=True, **radi)
     empty = np.zeros((A.shape[0], 0))
-    full = _square_root(Rc, Lo, E, empty, empty, "lqgbt", rank_tol, np.zeros(0, complex))
+    full = _square_root(
+        filter_.Z, control.Z, E, empty, empty, "lqgbt", rank_tol, np.zeros(0, complex),
+        _solver_info(filter_, control),
+    )
     return _at_order(full, order)

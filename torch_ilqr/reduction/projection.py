@@ -50,6 +50,8 @@ class Projection:
         factors of the balanced part.
     E : (n, n) array or scipy.sparse matrix, optional
         Mass matrix of a descriptor system ``E x' = A x + B u``; None means the identity.
+    solver_info : dict, optional
+        Low-rank reductions: iteration counts and final residuals of the two factor solves.
     """
 
     V: np.ndarray
@@ -63,6 +65,7 @@ class Projection:
     _right: np.ndarray = field(default=None, repr=False)
     _left: np.ndarray = field(default=None, repr=False)
     E: object = field(default=None, repr=False)
+    solver_info: dict | None = field(default=None, repr=False)
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -123,7 +126,7 @@ class Projection:
         W = np.linalg.solve(W.T @ EV, W.T).T
         return Projection(
             V, W, self.singular_values, self.kind, self.num_exact, self.exact_eigenvalues,
-            self.gramian_ranks, self._right, self._left, self.E,
+            self.gramian_ranks, self._right, self._left, self.E, self.solver_info,
         )
 
     def explicit(self) -> Projection:
@@ -138,6 +141,7 @@ class Projection:
             self.V, np.asarray(ET @ self.W), self.singular_values, self.kind, self.num_exact,
             self.exact_eigenvalues, self.gramian_ranks, self._right,
             None if self._left is None else np.asarray(ET @ self._left),
+            solver_info=self.solver_info,
         )
 
     def reduce(self, A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
