@@ -162,6 +162,7 @@ def test_radi_matches_scipy_care(transpose):
     R = np.diag([1.0, 2.0, 0.5]) if transpose else np.diag([0.5, 3.0])
     f = riccati_lr_radi(A, B, C, E=E, R=R, transpose=transpose, tol=TOL)
     assert f.converged and f.residual_norms[-1] <= TOL
+    assert np.iscomplex(f.shifts).any() and np.isrealobj(f.Z)  # complex pairs were exercised
     assert riccati_residual_norm(A, B, C, f.Z, E=E, R=R, transpose=transpose) <= 2 * TOL
     Ai, Bi = explicit(A, E, B)
     Ed = E.toarray()
@@ -245,7 +246,7 @@ def test_explicit_projection_reduces_the_dense_explicit_model(burgers_reductions
     ex = lr.explicit()
     assert ex.E is None
     np.testing.assert_allclose(ex.W.T @ ex.V, np.eye(5), atol=1e-12)
-    for X, Y in zip(ex.reduce(*burgers_reductions["explicit"]), lr.reduce(A, B, C)):
+    for X, Y in zip(ex.reduce(*burgers_reductions["explicit"]), lr.reduce(A, B, C), strict=True):
         np.testing.assert_allclose(X, Y, rtol=0, atol=1e-9 * np.abs(Y).max())
     np.testing.assert_allclose(ex.truncate(3).W, lr.truncate(3).explicit().W, atol=1e-10)
 

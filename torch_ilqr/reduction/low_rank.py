@@ -270,20 +270,6 @@ def _real_block(V: np.ndarray) -> np.ndarray:
 # --- LR-ADI ---------------------------------------------------------------------------------
 
 
-_ADI_PARAMETERS = """    tol : stop when ``||W_k^T W_k||_2 / ||B^T B||_2 <= tol`` (W_k the residual factor).
-    max_iter : largest number of shifted solves; on reaching it a ReductionWarning is issued and
-        the factor returned with ``converged=False``.
-    shifts : "projection" (module docstring) or an array of shifts with Re < 0 (cycled; a complex
-        one must be followed by its conjugate).
-    deflation : optional (Vm, Wm), (n, k) right/left eigenvector bases of eigenvalues of (A, E)
-        to be taken out (marginal ones, as the Burgers mean mode). Then the stable part is solved:
-        B is replaced by ``Pi_l B`` and each ADI block projected by ``Pi_r`` (see
-        ``SpectralProjector``), so ``Z`` spans a subspace with ``Wm^T E Z = 0`` (for
-        ``transpose=True``: ``Vm^T E^T Z = 0``). A is never shifted.
-    compress_tol : relative singular-value cut-off of the final ``compress_columns`` (None: off).
-"""
-
-
 def lyapunov_lr_adi(
     A, B, *, E=None, transpose: bool = False, tol: float = 1e-10, max_iter: int = 300,
     shifts="projection", deflation=None, compress_tol: float | None = 1e-8,
@@ -297,7 +283,19 @@ def lyapunov_lr_adi(
     ----------
     A, E : (n, n) scipy.sparse or dense; the pencil must be stable (or deflated). E None = I.
     B : (n, m) dense right-hand-side factor.
-""" + _ADI_PARAMETERS + """
+    tol : stop when ``||W_k^T W_k||_2 / ||B^T B||_2 <= tol`` (W_k the residual factor).
+    max_iter : largest number of shifted solves; on reaching it a ReductionWarning is issued and
+        the factor returned with ``converged=False``.
+    shifts : "projection" (module docstring) or an array of shifts with Re < 0, cycled; a
+        complex p stands for the pair (p, conj p), one real double step (entries with Im < 0
+        are ignored).
+    deflation : optional (Vm, Wm), (n, k) right/left eigenvector bases of eigenvalues of (A, E)
+        to be taken out (marginal ones, as the Burgers mean mode). Then the stable part is solved:
+        B is replaced by ``Pi_l B`` and each ADI block projected by ``Pi_r`` (see
+        ``SpectralProjector``), so ``Z`` spans a subspace with ``Wm^T E Z = 0`` (for
+        ``transpose=True``: ``Vm^T E^T Z = 0``). A is never shifted.
+    compress_tol : relative singular-value cut-off of the final ``compress_columns`` (None: off).
+
     Returns
     -------
     LowRankFactor with Z (n, k) real.
@@ -316,17 +314,19 @@ def gramian_factors_lr_adi(
     ``A P E^T + E P A^T + B B^T = 0`` and ``A^T Q E + E^T Q A + C^T C = 0`` run in lockstep:
     one sparse LU of ``A + p E`` per shift serves both (the second solves with its transpose),
     which halves the factorizations, the dominant cost for large n. Projection shifts come from
-    the latest blocks of both. B (n, m), C (p, n); other parameters as in ``lyapunov_lr_adi``.
-    Each factor stops at its own tolerance.
+    the latest blocks of both. B (n, m), C (p, n); the other parameters as in
+    ``lyapunov_lr_adi`` (``deflation`` = (Vm, Wm) of (A, E), used for both). Each factor stops
+    at its own tolerance.
+
+    Returns
+    -------
+    (controllability factor, observability factor), LowRankFactors.
     """
     F, G = pencil(A, E, False)
     n = F.shape[0]
     runs = [_AdiRun.start(F, G, _columns(B, "B", n), False, deflation),
             _AdiRun.start(F, G, _rows(C, "C", n).T, True, deflation)]
     return tuple(_adi(F, G, runs, tol, max_iter, shifts, compress_tol))
-
-
-gramian_factors_lr_adi.__doc__ += "\n    Parameters\n    ----------\n" + _ADI_PARAMETERS
 
 
 @dataclass
