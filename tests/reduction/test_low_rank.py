@@ -297,6 +297,15 @@ def test_unstable_eigenvalue_kept_exactly_with_warning():
     np.testing.assert_allclose(proj.exact_eigenvalues, delta, rtol=1e-8)
 
 
+def test_small_model_takes_the_dense_eigenvalue_path():
+    """n = 60 < 100: the marginal eigenvalues come from a dense QZ instead of Arnoldi."""
+    A, M, B, C = burgers(60)
+    lr = low_rank_balanced_truncation(A, B, C, 4, E=M)
+    dense = balanced_truncation(*explicit(A, M, B), C, 4)
+    assert lr.num_exact == dense.num_exact == 1
+    np.testing.assert_allclose(lr.singular_values[1:9], dense.singular_values[1:9], rtol=1e-6)
+
+
 def test_stable_pencil_has_no_exact_modes():
     A, E, B, C = random_pencil(150, seed=6)
     with warnings.catch_warnings():

@@ -164,16 +164,43 @@ def compress_columns(Z: np.ndarray, rtol: float = 1e-8) -> np.ndarray:
     columns are orthogonal and those with norm <= ``rtol * max norm`` are dropped, whence
     ``||Z Z^T - Z' Z'^T||_2 <= sum of the dropped squared norms <= k rtol^2 ||Z||_2^2``. The
     norms are measured on the columns of Y (accurate to ~eps ||Z||), not taken from the Gram
-    eigenvalues (accurate only to ~sqrt(eps) ||Z||). One O(n k^2) level-3 product each way; a
-    QR-based compression was ~10x slower at n = 10^5.
+    eigenvalues (accurate only to ~sqrt(eps) ||Z||). O(n k^2) in level-3 products; a QR-based
+    compression was ~10x slower at n = 10^5.
     """
-    if Z.shape[1] == 0:
-        return Z
-    Y = Z @ _gram_eigh(Z)[1]
-    norms = np.linalg.norm(Y, axis=0)
+    return _compress_blocks([Z], rtol)
+
+
+_CHUNK_ROWS = 8192
+
+
+def _row_products(blocks: list, U: np.ndarray):
+    """(rows, [block_1 ... block_b][rows] @ U) over row chunks: Z U without forming Z."""
+    n = blocks[0].shape[0]
+    for start in range(0, n, _CHUNK_ROWS):
+        rows = slice(start, min(start + _CHUNK_ROWS, n))
+        Zr = np.hstack([b[rows] for b in blocks])
+        yield rows, (Zr if U is None else Zr @ U)
+
+
+def _compress_blocks(blocks: list, rtol: float) -> np.ndarray:
+    """``compress_columns(hstack(blocks))`` by row chunks: memory for the result only."""
+    n, k = blocks[0].shape[0], sum(b.shape[1] for b in blocks)
+    if k == 0:
+        return np.zeros((n, 0))
+    gram = np.zeros((k, k))
+    for _, Zr in _row_products(blocks, None):
+        gram += Zr.T @ Zr
+    U = np.linalg.eigh(gram)[1]
+    squares = np.zeros(k)
+    for _, Yr in _row_products(blocks, U):
+        squares += np.einsum("ij,ij->j", Yr, Yr)
+    norms = np.sqrt(squares)
     order = np.argsort(norms)[::-1]
     keep = order[norms[order] > rtol * norms[order[0]]] if norms[order[0]] > 0 else order[:0]
-    return Y[:, keep]
+    out = np.empty((n, keep.size))
+    for rows, Yr in _row_products(blocks, U[:, keep]):
+        out[rows] = Yr
+    return out
 
 
 class _ShiftedSolver:
@@ -403,9 +430,9 @@ def _adi(F, G, runs, tol, max_iter, shifts, compress_tol) -> list[LowRankFactor]
 
 def _assemble(blocks: list, compress_tol: float | None) -> np.ndarray:
     """The factor from its blocks (emptying the list to free them), compressed."""
-    Z = np.hstack(blocks)
+    Z = np.hstack(blocks) if compress_tol is None else _compress_blocks(blocks, compress_tol)
     blocks.clear()
-    return Z if compress_tol is None else compress_columns(Z, compress_tol)
+    return Z
 
 
 def _adi_step(p: complex, V: np.ndarray, W: np.ndarray, G) -> tuple[np.ndarray, np.ndarray]:
