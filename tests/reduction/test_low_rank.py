@@ -351,3 +351,8 @@ def test_bad_solver_arguments():
         riccati_lr_radi(A0, B0, C0, E=E0, R=np.eye(2), transpose=True)
     with pytest.raises(ValueError, match="tol must be finite and > 0"):
         riccati_lr_radi(A0, B0, C0, tol=-1.0)
+
+
+def test_zero_input_matrix_is_rejected():
+    with pytest.raises(ValueError, match="no controllable and observable part"):
+        low_rank_balanced_truncation(A0, np.zeros((120, 2)), C0, 2, E=E0)

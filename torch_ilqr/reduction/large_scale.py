@@ -172,7 +172,10 @@ def _solver_info(first, second) -> dict:
 
 def _square_root(Rc, Lo, E, exact_V, exact_W, kind, rank_tol, eigenvalues, info):
     """Projection from the factors; the exact block first (``exact_W^T E exact_V = I``)."""
-    U, s, Yt = np.linalg.svd(Lo.T @ np.asarray(E @ Rc), full_matrices=False)
+    if Rc.shape[1] and Lo.shape[1]:
+        U, s, Yt = np.linalg.svd(Lo.T @ np.asarray(E @ Rc), full_matrices=False)
+    else:  # B or C lies in the exactly kept subspace (or is zero)
+        U, s, Yt = np.zeros((Lo.shape[1], 0)), np.zeros(0), np.zeros((0, Rc.shape[1]))
     q = int(np.count_nonzero(s > rank_tol * s[0])) if s.size and s[0] > 0 else 0
     k = exact_V.shape[1]
     if k + q == 0:

@@ -138,8 +138,8 @@ def _gram_norm(H: np.ndarray) -> float:
 
 
 def _gram_eigh(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvalues (descending, clipped at 0) and eigenvectors of ``X^T X`` (k, k)."""
-    w, U = np.linalg.eigh(X.T @ X)
+    """Eigenvalues (descending, clipped at 0) and eigenvectors of ``X^H X`` (k, k)."""
+    w, U = np.linalg.eigh(X.conj().T @ X)
     return np.maximum(w[::-1], 0.0), U[:, ::-1]
 
 
@@ -217,7 +217,9 @@ class _ShiftedSolver:
             try:
                 self.lu = scipy.sparse.linalg.splu(M.tocsc())
             except RuntimeError as exc:
-                raise ValueError(f"F + p G is singular for the shift p = {p:.6g}: {exc}") from exc
+                raise ValueError(
+                    f"A + p E is singular for the shift p = {p:.6g}: {exc}"
+                ) from exc
             self.shift = p
         return self.lu
 
