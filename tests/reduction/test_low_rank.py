@@ -328,7 +328,7 @@ BAD = [
     (dict(B=np.full((120, 1), np.nan)), "B must be finite"),
     (dict(order=0), r"order must satisfy 1 <= order <= n = 120, got 0"),
     (dict(order=2.5), "order must be an integer"),
-    (dict(rank_tol=0.0), "rank_tol must be finite and > 0"),
+    (dict(rank_tol=0.0), "rank_tol must be a finite number > 0"),
 ]
 
 
@@ -349,7 +349,7 @@ def test_bad_solver_arguments():
         lyapunov_lr_adi(A0, B0, max_iter=0)
     with pytest.raises(ValueError, match=r"R must have shape \(3, 3\)"):
         riccati_lr_radi(A0, B0, C0, E=E0, R=np.eye(2), transpose=True)
-    with pytest.raises(ValueError, match="tol must be finite and > 0"):
+    with pytest.raises(ValueError, match="tol must be a finite number > 0"):
         riccati_lr_radi(A0, B0, C0, tol=-1.0)
 
 

@@ -34,7 +34,8 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from torch_ilqr.reduction._checks import as_matrix, check_order, check_positive, check_spd
+from torch_ilqr._validation import check_positive
+from torch_ilqr.reduction._checks import as_matrix, check_order, check_spd
 from torch_ilqr.reduction.low_rank import (
     as_sparse_square,
     gramian_factors_lr_adi,

@@ -43,7 +43,8 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from torch_ilqr.reduction._checks import as_matrix, check_positive, check_spd
+from torch_ilqr._validation import check_positive
+from torch_ilqr.reduction._checks import as_matrix, check_spd
 from torch_ilqr.reduction.projection import ReductionWarning
 
 _EPS = np.finfo(np.float64).eps
