@@ -77,3 +77,23 @@ def test_mass_weighted_large_scale_setup_reduces_like_the_dense_model():
     assert abs(float(J) - ref) <= 1e-10 * ref
     with pytest.raises(ValueError, match="state_cost must be one of"):
         ti.problems.burgers(state_cost="l1")
+
+
+def test_balance_of_the_sparse_model_equals_the_dense_reduction():
+    """The sparse descriptor model is balanced from (E, A, F, C) by LR-ADI: same leading Hankel
+    values as the dense path, and the same ROM from reduce()."""
+    kw = dict(n=400, m=3, horizon=5, input_matrix="galerkin", outputs=4, state_cost="mass",
+              viscosity=5e-3)
+    sparse, dense = ti.problems.burgers(**kw, sparse=True), ti.problems.burgers(**kw, sparse=False)
+    low, ref = ti.problems.balance(sparse, "bt", 5), ti.problems.balance(dense, "bt", 5)
+    assert low.solver_info is not None and low.E is not None and low.num_exact == 1
+    torch.testing.assert_close(torch.as_tensor(low.singular_values[1:9]),
+                               torch.as_tensor(ref.singular_values[1:9]), rtol=1e-6, atol=0)
+    rs, rd = ti.problems.reduce(sparse, low), ti.problems.reduce(dense, ref)
+    eig = [torch.linalg.eigvals(r.system.A) for r in (rs, rd)]
+    key = [e[torch.argsort(e.real * 1e6 + e.imag)] for e in eig]
+    torch.testing.assert_close(key[0], key[1], rtol=1e-6, atol=1e-9)
+    torch.testing.assert_close(rs.cost.Q.diagonal().sum(), rd.cost.Q.diagonal().sum(),
+                               rtol=1e-6, atol=0)
+    with pytest.raises(ValueError, match="outputs=p"):
+        ti.problems.balance(ti.problems.burgers(n=300, sparse=True, horizon=3), "bt", 3)

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from torch_ilqr import reduction
-from torch_ilqr._sparse import apply_rows
+from torch_ilqr._sparse import apply_rows, to_dense
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics, discretize
 from torch_ilqr.solver import ILQR
@@ -119,17 +119,34 @@ def burgers(*, n: int = 101, m: int = 5, viscosity: float = 5e-4, z0: str = "sin
 BALANCINGS = {"bt": reduction.balanced_truncation, "lqgbt": reduction.lqg_balanced_truncation}
 
 
-def balance(problem: Problem, method: str = "bt", order: int = 5) -> reduction.Projection:
+def balance(problem: Problem, method: str = "bt", order: int = 5, *, solver: str = "auto",
+            **options) -> reduction.Projection:
     """BT or LQG-BT (``method`` "bt" or "lqgbt") of the linear part (A, B, C) of a quadratic
-    problem's system, at ``order``; LQG-BT weighs the inputs with the cost's R."""
+    problem's system, at ``order``; LQG-BT weighs the inputs with the cost's R.
+
+    A system in sparse descriptor form (``Burgers(..., sparse=True)``) is reduced from
+    (E, A, F, C) without dense n x n matrices (low-rank Gramian factors from
+    ``reduction.LOW_RANK_MIN_STATES`` states on); the projection is then in descriptor form
+    (Wᵀ E V = I), which ``reduce`` accepts.  ``solver`` is the reduction's ``method``
+    ("auto", "dense" or "low_rank"); ``options`` go to the reduction (e.g. ``tol``).
+    """
     if method not in BALANCINGS:
         raise ValueError(f"method must be one of {sorted(BALANCINGS)}, got {method!r}")
     system = problem.system
+    kwargs = {"R": problem.cost.R.detach().cpu().numpy()} if method == "lqgbt" else {}
+    form = system.descriptor_form() if hasattr(system, "descriptor_form") else None
+    if form is not None:  # sparse: E x' = A x + F u, low-rank above LOW_RANK_MIN_STATES
+        if form.C_matrix is None:
+            raise ValueError("balance of a sparse model needs p << n outputs, but C is the "
+                             "identity; build it with outputs=p (sensor averages)")
+        C = to_dense(form.C_matrix).detach().cpu().numpy()
+        F = form.F.detach().cpu().numpy()
+        return BALANCINGS[method](form.A_sparse, F, C, order, E=form.E, method=solver,
+                                  **options, **kwargs)
     if not all(hasattr(system, k) for k in ("A", "B", "C")):
         raise ValueError(f"balance needs a system with A, B, C, got {type(system).__name__}")
     A, B, C = (M.detach().cpu().numpy() for M in (system.A, system.B, system.C))
-    kwargs = {"R": problem.cost.R.detach().cpu().numpy()} if method == "lqgbt" else {}
-    return BALANCINGS[method](A, B, C, order, **kwargs)
+    return BALANCINGS[method](A, B, C, order, method=solver, **options, **kwargs)
 
 
 def reduce(problem: Problem, projections) -> Problem:

@@ -9,6 +9,7 @@ the projection of the explicit system ``x' = E^-1 A x + E^-1 B u``.
 """
 
 from torch_ilqr.reduction.balanced import (
+    LOW_RANK_MIN_STATES,
     balanced_truncation,
     hankel_singular_values,
     lqg_balanced_truncation,
@@ -30,6 +31,7 @@ from torch_ilqr.reduction.projection import Projection, ReductionWarning
 from torch_ilqr.reduction.tustin import inverse_tustin, tustin
 
 __all__ = [
+    "LOW_RANK_MIN_STATES",
     "LowRankFactor",
     "Projection",
     "ReductionWarning",

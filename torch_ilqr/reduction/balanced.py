@@ -33,10 +33,15 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 
 from torch_ilqr._validation import check_positive
-from torch_ilqr.reduction._checks import check_order, check_spd, check_system
+from torch_ilqr.reduction._checks import as_matrix, check_order, check_spd, check_system
 from torch_ilqr.reduction.gramians import lyapunov_pair, psd_factor, solve_riccati
+from torch_ilqr.reduction.large_scale import (
+    low_rank_balanced_truncation,
+    low_rank_lqg_balanced_truncation,
+)
 from torch_ilqr.reduction.projection import Projection, ReductionWarning
 
 _EPS = np.finfo(np.float64).eps
@@ -181,60 +186,149 @@ def _reduce(kind, A, B, C, order, *, R=None, stability_tol=1e-8, rank_tol=None) 
     return full if order is None else full.truncate(order)
 
 
+METHODS = ("auto", "dense", "low_rank")
+# "auto" takes the low-rank path for sparse input from this many states on: the measured
+# crossover on Burgers (benchmarks/bench_dense_vs_low_rank.py; 2-core VM, one thread): BT
+# 0.012 s dense vs 0.021 s low-rank at n = 100, 0.057 vs 0.029 s at n = 200; LQG-BT 0.036 vs
+# 0.036 s at n = 100, 0.23 vs 0.039 s at n = 200.
+LOW_RANK_MIN_STATES = 200
+
+
+def _torch_sparse_to_scipy(value):
+    """A torch sparse tensor as a scipy COO matrix (other values unchanged)."""
+    layout = getattr(value, "layout", None)
+    if layout is None or str(layout) == "torch.strided":
+        return value
+    coo = value.to_sparse_coo().coalesce()
+    rows, cols = coo.indices().cpu().numpy()
+    return scipy.sparse.coo_matrix((coo.values().cpu().numpy(), (rows, cols)), shape=coo.shape)
+
+
+def _choose(method: str, A, E) -> str:
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if method != "auto":
+        return method
+    sparse_input = scipy.sparse.issparse(A) or scipy.sparse.issparse(E)
+    return "low_rank" if sparse_input and A.shape[0] >= LOW_RANK_MIN_STATES else "dense"
+
+
+def _dense_with_mass(kind, A, B, C, order, E, **options) -> Projection:
+    """The dense reduction of the explicit system (E⁻¹A, E⁻¹B, C), returned in descriptor form
+    (test basis E⁻ᵀW, so that Wᵀ E V = I) with ``E`` set; E None: the plain dense path."""
+    A = _densify(A, "A")
+    if E is None:
+        return _reduce(kind, A, B, C, order, **options)
+    A, E = as_matrix(A, "A"), as_matrix(_densify(E, "E"), "E")
+    if E.shape != A.shape:
+        raise ValueError(f"E must have the shape of A {A.shape}, got {E.shape}")
+    try:
+        EA, EB = np.linalg.solve(E, A), np.linalg.solve(E, as_matrix(B, "B"))
+    except np.linalg.LinAlgError as exc:
+        raise ValueError("E must be nonsingular") from exc
+    proj = _reduce(kind, EA, EB, C, order, **options)
+    to_descriptor = np.linalg.inv(E).T
+    left = None if proj._left is None else to_descriptor @ proj._left
+    return Projection(proj.V, to_descriptor @ proj.W, proj.singular_values, proj.kind,
+                      proj.num_exact, proj.exact_eigenvalues, proj.gramian_ranks, proj._right,
+                      left, E=E)
+
+
+def _densify(M, name: str):
+    """A scipy.sparse matrix as a dense array (the dense path's input); others unchanged."""
+    return M.toarray() if scipy.sparse.issparse(M) else M
+
+
+def _dispatch(kind, A, B, C, order, E, method, dense_options, low_rank_options):
+    A, E = _torch_sparse_to_scipy(A), _torch_sparse_to_scipy(E)
+    if _choose(method, A, E) == "low_rank":
+        fn = low_rank_balanced_truncation if kind == "bt" else low_rank_lqg_balanced_truncation
+        options = {k: v for k, v in dense_options.items() if v is not None}
+        return fn(A, B, C, order, E=E, **options, **low_rank_options)
+    if low_rank_options:
+        raise ValueError(f"options {sorted(low_rank_options)} are for method='low_rank' only")
+    options = {k: v for k, v in dense_options.items() if v is not None}
+    return _dense_with_mass(kind, A, B, C, order, E, **options)
+
+
 def balanced_truncation(
-    A, B, C, order: int, *, stability_tol: float = 1e-8, rank_tol: float | None = None
+    A, B, C, order: int, *, E=None, method: str = "auto", stability_tol: float | None = None,
+    rank_tol: float | None = None, **low_rank_options,
 ) -> Projection:
-    """Balanced truncation of ``x' = A x + B u, y = C x`` (thesis Algorithm 2).
+    """Balanced truncation of ``E x' = A x + B u, y = C x`` (thesis Algorithm 2).
 
     Parameters
     ----------
-    A, B, C : array-like or torch tensors, (n, n), (n, m), (p, n)
+    A, B, C : array-like or torch tensors, (n, n), (n, m), (p, n); A (and E) may also be
+        scipy.sparse matrices or torch sparse tensors.
     order : int
         r, 1 <= r <= n; at least the number of marginal/unstable modes, which are kept exactly.
         Capped at the numerical rank with a ReductionWarning.
-    stability_tol : float
-        Eigenvalues with ``Re(lambda) >= -stability_tol * ||A||_1`` count as marginal/unstable
-        and are kept exactly (module docstring); unstable ones (Re > +tol) also warn.
+    E : (n, n), optional
+        Nonsingular mass matrix of a descriptor system (None: the identity).  With E the
+        returned bases satisfy ``W.T @ E @ V = I`` and ``Projection.E`` is set.
+    method : "auto", "dense" or "low_rank"
+        "dense": rank-revealing factors of the dense Gramians (sign iteration, O(n³));
+        "low_rank": LR-ADI factors (``low_rank_balanced_truncation``; O(n) per iteration for
+        sparse A, E); "auto": low-rank for sparse A or E with n >= LOW_RANK_MIN_STATES, else
+        dense.
+    stability_tol : float, optional
+        Eigenvalues with ``Re(lambda) >= -stability_tol * ||A||_1`` (dense; relative to
+        ``||A||_1 / ||E||_1`` for low-rank) count as marginal/unstable and are kept exactly
+        (module docstring); unstable ones (Re > +tol) also warn.  Default 1e-8 dense, 1e-12
+        low-rank.
     rank_tol : float, optional
-        Relative cut-off for Gramian eigenvalues and singular values (default n * eps).
+        Relative cut-off for Gramian eigenvalues and singular values (default n * eps dense,
+        1e-12 low-rank).
+    **low_rank_options
+        ``tol``, ``max_iter``, ``num_eigs``, ``compress_tol`` of the low-rank solver.
 
     Returns
     -------
     Projection
-        V, W (n, r) with ``W.T @ V = I``; ``kind="bt"``; ``singular_values`` (n,) the Hankel
-        singular values (inf for exact modes). ROM: ``(W^T A V, W^T B, C V)``, with
+        V, W (n, r) with ``W.T @ V = I`` (``W.T @ E @ V = I`` with E); ``kind="bt"``;
+        ``singular_values`` the Hankel singular values (inf for exact modes; the low-rank path
+        gives only the computed leading ones). ROM: ``(W^T A V, W^T B, C V)``, with
         ``||G - G_r||_Hinf <= projection.error_bound()``.
     """
-    return _reduce("bt", A, B, C, order, stability_tol=stability_tol, rank_tol=rank_tol)
+    return _dispatch("bt", A, B, C, order, E, method,
+                     {"stability_tol": stability_tol, "rank_tol": rank_tol}, low_rank_options)
 
 
 def lqg_balanced_truncation(
-    A, B, C, order: int, R=None, *, rank_tol: float | None = None
+    A, B, C, order: int, R=None, *, E=None, method: str = "auto", rank_tol: float | None = None,
+    **low_rank_options,
 ) -> Projection:
-    """LQG balanced truncation of ``x' = A x + B u, y = C x`` (thesis Algorithm 3).
+    """LQG balanced truncation of ``E x' = A x + B u, y = C x`` (thesis Algorithm 3).
 
     Balances the stabilizing solutions of the filter and control Riccati equations
-    ``A P + P A^T - P C^T C P + B B^T = 0`` and ``A^T Q + Q A - Q B R^-1 B^T Q + C^T C = 0``.
+    ``A P + P A^T - P C^T C P + B B^T = 0`` and ``A^T Q + Q A - Q B R^-1 B^T Q + C^T C = 0``
+    (with E: ``A P E^T + E P A^T - E P C^T C P E^T + B B^T = 0`` and its dual).
     A may be unstable or marginal; (A, B) must be stabilizable and (A, C) detectable, otherwise
     ValueError.
 
     Parameters
     ----------
-    A, B, C : array-like or torch tensors, (n, n), (n, m), (p, n)
+    A, B, C, E, method : as in ``balanced_truncation`` (low-rank: RADI factors,
+        ``low_rank_lqg_balanced_truncation``).
     order : int
         r, 1 <= r <= n, capped at the numerical rank with a ReductionWarning.
     R : (m, m) symmetric positive definite, optional
         Input cost weight; identity when None.
     rank_tol : float, optional
         As in ``balanced_truncation``.
+    **low_rank_options
+        ``tol``, ``max_iter``, ``stability_tol`` (of the PBH test), ``num_eigs``,
+        ``compress_tol`` of the low-rank solver.
 
     Returns
     -------
     Projection
-        ``kind="lqgbt"``; ``singular_values`` (n,) the LQG characteristic values
+        ``kind="lqgbt"``; ``singular_values`` the LQG characteristic values
         ``sqrt(eig(P Q))``, descending.
     """
-    return _reduce("lqgbt", A, B, C, order, R=R, rank_tol=rank_tol)
+    return _dispatch("lqgbt", A, B, C, order, E, method, {"R": R, "rank_tol": rank_tol},
+                     low_rank_options)
 
 
 def hankel_singular_values(A, B, C, *, stability_tol: float = 1e-8) -> np.ndarray:
