@@ -149,3 +149,23 @@ def test_bad_input_tensors(pair):
     with pytest.raises(ValueError, match="banded_linearization needs"):
         ti.discretize(pair[0], 0.01, "backward_euler").banded_linearization(
             torch.zeros(2, 101, dtype=F64), torch.zeros(1, 5, dtype=F64))
+
+
+def test_closed_form_convection_equals_generic_stencil():
+    form = Burgers(1000, sparse=True).descriptor
+    assert form.convection_scale() == 1.0
+    x = _randn(3, 1000, seed=12)
+    N, Ng = form.stencil_form(x), form.generic_stencil_form(x)
+    assert float((N - Ng).abs().max()) <= 1e-14 * float(Ng.abs().max())
+    J, Jg = form.stencil_jacobian(x).diagonals, form.generic_stencil_jacobian(x).diagonals
+    assert float((J - Jg).abs().max()) <= 1e-14 * float(Jg.abs().max())
+    # a scaled Burgers stencil keeps the closed form; any other stencil takes the generic path
+    from torch_ilqr.systems.descriptor import DescriptorQuadraticSystem
+    args = (form.E_diagonals, form.A_diagonals)
+    scaled = DescriptorQuadraticSystem(*args, 2.0 * form.stencil, form.F)
+    assert scaled.convection_scale() == 2.0
+    torch.testing.assert_close(scaled.stencil_form(x), 2.0 * Ng, rtol=1e-14, atol=1e-14)
+    other = DescriptorQuadraticSystem(*args, form.stencil + 0.1 * torch.eye(3, dtype=F64), form.F)
+    assert other.convection_scale() is None
+    torch.testing.assert_close(other.stencil_form(x), other.generic_stencil_form(x),
+                               rtol=0, atol=0)

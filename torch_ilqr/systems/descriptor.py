@@ -34,6 +34,9 @@ from torch_ilqr.systems.base import ControlSystem
 
 LOWER, DIAG, UPPER = 0, 1, 2
 
+# T + Tᵀ of the Burgers convection stencil (see ``DescriptorQuadraticSystem.convection_scale``)
+_BURGERS_SYMMETRIC = [[2 / 6, 1 / 6, 0.0], [1 / 6, 0.0, -1 / 6], [0.0, -1 / 6, -2 / 6]]
+
 
 def _neighbour_views(x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """(x_{i-1}, x_i, x_{i+1}) (..., n) each, periodic, from one padded copy of x."""
@@ -280,6 +283,7 @@ class DescriptorQuadraticSystem(ControlSystem):
             self.register_buffer(name, value)
         self._set_output(C)
         self._mass_factor = None  # (CyclicFactor, version key), built on the first mass solve
+        self._convection = None  # (Burgers scale or None, stencil version key)
 
     def _set_output(self, C) -> None:
         n = self.state_dim
@@ -330,8 +334,35 @@ class DescriptorQuadraticSystem(ControlSystem):
                 f"{name} is {t.dtype} on {t.device} but the system is {self.F.dtype} on "
                 f"{self.F.device}; convert {name} or call system.to(...)")
 
+    def convection_scale(self) -> float | None:
+        """λ when the stencil's bilinear form is λ times the Burgers one, else None.
+
+        N(x, x) depends on the stencil T only through T + Tᵀ; the Burgers convection
+        (``burgers.CONVECTION_STENCIL``) has T + Tᵀ = [[2, 1, 0], [1, 0, -1], [0, -1, -2]] / 6, so
+        N_i = -(x_{i+1} - x_{i-1})(x_{i-1} + x_i + x_{i+1}) / 6.  Detected to rounding
+        (8 eps max|T + Tᵀ|), cached per stencil version."""
+        T = self.stencil
+        key = (T.data_ptr(), T._version, T.dtype, T.device)
+        if self._convection is None or self._convection[1] != key:
+            S = (T + T.mT).double().cpu()
+            ref = torch.tensor(_BURGERS_SYMMETRIC, dtype=torch.float64)
+            lam = float(S[0, 0] / ref[0, 0])
+            close = (S - lam * ref).abs().max() <= 8 * torch.finfo(torch.float64).eps \
+                * S.abs().max()
+            self._convection = (lam if bool(close) and lam != 0 else None, key)
+        return self._convection[0]
+
     def stencil_form(self, x: Tensor) -> Tensor:
-        """N(x, x) (..., n)."""
+        """N(x, x) (..., n); the closed form when the stencil is (a multiple of) Burgers'."""
+        lam = self.convection_scale()
+        if lam is None:
+            return self.generic_stencil_form(x)
+        prev, here, nxt = _neighbour_views(x)
+        diff = prev - nxt
+        return diff.mul_(prev + here + nxt).mul_(lam / 6.0)
+
+    def generic_stencil_form(self, x: Tensor) -> Tensor:
+        """N(x, x) (..., n) from the 3 x 3 stencil, for any stencil."""
         X = _neighbour_views(x)
         T = self.stencil
         out = 0
@@ -341,6 +372,23 @@ class DescriptorQuadraticSystem(ControlSystem):
         return out
 
     def stencil_jacobian(self, x: Tensor) -> CyclicTridiagonal:
+        """∂N(x, x)/∂x (..., 3, n); for Burgers' stencil from d = x_{i-1} - x_{i+1} and
+        s = x_{i-1} + x_i + x_{i+1}: λ [(s + d), d, (d - s)] / 6."""
+        lam = self.convection_scale()
+        if lam is None:
+            return self.generic_stencil_jacobian(x)
+        prev, here, nxt = _neighbour_views(x)
+        out = x.new_empty(*x.shape[:-1], 3, x.shape[-1])
+        lo, d, up = out.unbind(-2)
+        k = lam / 6.0
+        torch.sub(prev, nxt, out=d)
+        torch.add(prev, here, out=up).add_(nxt)          # up holds s for now
+        torch.add(up, d, out=lo).mul_(k)                 # λ (s + d) / 6
+        up.sub_(d).mul_(-k)                              # λ (d - s) / 6
+        d.mul_(k)
+        return CyclicTridiagonal(out)
+
+    def generic_stencil_jacobian(self, x: Tensor) -> CyclicTridiagonal:
         """∂N(x, x)/∂x (..., 3, n): row i has d_s[i] = Σ_t (T + Tᵀ)[s, t] x_{i+t} at column i+s."""
         X = _neighbour_views(x)
         S = self.stencil + self.stencil.mT
