@@ -174,6 +174,21 @@ class DiscretizedSystem(DiscreteDynamics):
     def _fjac(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         return self.system.jacobians(x, u)
 
+    def rollout(self, x0: Tensor, U: Tensor) -> Tensor:
+        """Open-loop simulation, X (..., N+1, n).  Backward Euler of a descriptor system fills
+        a preallocated X and starts each Newton solve after the first from the linear
+        extrapolation 2 x_k − x_{k−1}; every other case is ``DiscreteDynamics.rollout``."""
+        if self.method != "backward_euler" or self._descriptor() is None:
+            return super().rollout(x0, U)
+        N, n = U.shape[-2], x0.shape[-1]
+        lead = torch.broadcast_shapes(x0.shape[:-1], U.shape[:-2])
+        X = x0.new_empty(*lead, N + 1, n)
+        X[..., 0, :] = x0
+        for k in range(N):
+            guess = None if k == 0 else 2.0 * X[..., k, :] - X[..., k - 1, :]
+            X[..., k + 1, :] = self.step(X[..., k, :], U[..., k, :], guess)
+        return X
+
     # -- steps ---------------------------------------------------------------------------
     def step(self, x: Tensor, u: Tensor, guess: Tensor | None = None,
              nominal_A: Tensor | None = None) -> Tensor:
@@ -258,47 +273,34 @@ class DiscretizedSystem(DiscreteDynamics):
         R(y) = E (y − x) − dt (A y + N(y, y) + F u) = 0 by Newton, batched, O(n) per member.
 
         Each Newton matrix E − dt (A + J_N(y)) is cyclic tridiagonal and solved per member
-        (``CyclicTridiagonal.solve``).  Convergence is measured as on the dense path, on
-        r = E⁻¹R = y − x − dt f(y): max|r| <= tol (1 + max|x|), with tol = newton_tol raised
-        to the rounding floor of r, machine-eps · dt ‖A + J_N(x)‖∞ ‖E⁻¹‖∞ (Varah's bound for
-        a diagonally dominant E; ~1e-10 at n = 1e5, ~1e-16 at n = 101).  A member whose step
-        does not reduce max|r| rejects it and halves its step length (doubled again, up to 1,
-        after each accepted step); a member not within 10 tol after newton_max_iter iterations
-        gets NaN.  Starts from ``guess`` or y = x (the explicit Euler predictor is
-        useless for the stiff large-n model).  ``nominal_A`` is not used: one banded Newton
-        step costs less than one product with the dense (n, n) matrix.
+        (LAPACK gtsv in place, see ``BackwardEulerNewton``).  A member has converged when its
+        residual is certified small, ‖E⁻¹‖∞ max|R| <= tol (so max|E⁻¹R| <= tol, as on the dense
+        path), or when its last full Newton increment δ is small, max|δ| <= tol or
+        θ/(1 − θ) max|δ| <= tol with θ the observed contraction max|δ_k| / max|δ_{k−1}| < 1;
+        tol = newton_tol (1 + max|x|), newton_tol raised to the rounding floor
+        eps dt ‖E⁻¹‖∞ (‖A‖∞ + Σ|T + Tᵀ| max|x|) (Varah's bound for ‖E⁻¹‖∞; ~1e-10 at n = 1e5,
+        ~1e-16 at n = 101).  No mass solve runs per iteration.  A member whose step does not
+        reduce max|R| rejects it and halves its step length (doubled again, up to 1, after
+        each accepted step); a member not converged after newton_max_iter iterations keeps its
+        y only if max|E⁻¹R| <= 10 tol and gets NaN otherwise (that member only).  Starts from
+        ``guess`` or y = x.  ``nominal_A`` is not used: one banded Newton step costs less than
+        one product with the dense (n, n) matrix.
         """
-        dt, E = self.dt, form.mass_matrix
+        n = x.shape[-1]
         lead = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        x = x.expand(*lead, x.shape[-1])
-        Ex = E.matvec(x)
-
-        def residual(y: Tensor) -> tuple[Tensor, Tensor]:
-            R = E.matvec(y) - Ex - dt * form.rhs(y, u)
-            return R, form.apply_mass_inverse(R).abs().amax(-1)
-
-        y = (x if guess is None else guess).expand(*lead, x.shape[-1])
-        R, rmax = residual(y)
-        tol = self.newton_tol * (1.0 + x.abs().amax(-1))
-        floor = torch.finfo(x.dtype).eps * dt * E.inverse_norm_bound() \
-            * form.rhs_jacobian(x).abs_row_sum_max()
-        tol = torch.clamp(floor, min=self.newton_tol) * (1.0 + x.abs().amax(-1))
-        length = torch.ones_like(rmax)
+        if guess is not None:
+            lead = torch.broadcast_shapes(lead, guess.shape[:-1])
+        B = 1
+        for s in lead:
+            B *= s
+        flat = (x.expand(*lead, n).reshape(B, n),
+                u.expand(*lead, u.shape[-1]).reshape(B, u.shape[-1]),
+                None if guess is None else guess.expand(*lead, n).reshape(B, n))
+        newton = form.backward_euler_newton(self.dt, B)
+        y, its = newton.solve(*flat, self.newton_tol, self.newton_max_iter)
         self.implicit_steps += 1
-        for _ in range(self.newton_max_iter):
-            # NaN compares false: a non-finite member counts as done (it cannot recover)
-            if not bool((rmax > tol).any()):
-                break
-            self.newton_iterations += 1
-            delta = (E - dt * form.rhs_jacobian(y)).solve_vec(R)
-            y_try = y - length.unsqueeze(-1) * delta
-            R_try, m_try = residual(y_try)
-            better = (m_try < rmax).unsqueeze(-1)
-            y, R = torch.where(better, y_try, y), torch.where(better, R_try, R)
-            rmax = torch.where(better[..., 0], m_try, rmax)
-            length = torch.where(better[..., 0], (2 * length).clamp(max=1.0), 0.5 * length)
-        failed = ~(rmax <= 10.0 * tol)
-        return torch.where(failed[..., None], torch.full_like(y, float("nan")), y)
+        self.newton_iterations += its
+        return y.reshape(*lead, n)
 
     # -- Jacobians -----------------------------------------------------------------------
     def banded_linearization(self, X: Tensor, U: Tensor):

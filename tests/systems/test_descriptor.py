@@ -169,3 +169,36 @@ def test_closed_form_convection_equals_generic_stencil():
     assert other.convection_scale() is None
     torch.testing.assert_close(other.stencil_form(x), other.generic_stencil_form(x),
                                rtol=0, atol=0)
+
+
+def test_newton_increment_test_and_exact_guess(pair):
+    dense, sparse = pair
+    dyn = ti.discretize(sparse, 0.01, "backward_euler")
+    x = dense.x0 * torch.linspace(0.5, 2.0, 16, dtype=F64)[:, None]
+    u = _randn(16, 5, seed=13)
+    y = dyn.step(x, u)
+    # converged by the increment test: the residual r = E⁻¹R is at the tolerance's level
+    form = sparse.descriptor
+    R = form.mass_matrix.matvec(y - x) - 0.01 * form.rhs(y, u)
+    assert float(form.apply_mass_inverse(R).abs().max()) < 1e-11
+    # batched members equal the same members stepped one at a time
+    for b in (0, 7, 15):
+        torch.testing.assert_close(dyn.step(x[b], u[b]), y[b], rtol=0, atol=1e-13)
+    # the exact solution as guess passes the certified residual test with no solve
+    its = dyn.newton_iterations
+    torch.testing.assert_close(dyn.step(x, u, guess=y), y, rtol=0, atol=0)
+    assert dyn.newton_iterations == its
+
+
+def test_descriptor_rollout_with_extrapolated_guesses_matches_steps(pair):
+    dyn = ti.discretize(pair[1], 0.01, "backward_euler")
+    x0 = pair[0].x0 * torch.tensor([1.0, 1.5], dtype=F64)[:, None]
+    U = 0.1 * torch.sin(0.01 * torch.arange(30, dtype=F64)[:, None]
+                        * torch.arange(1, 6, dtype=F64)).expand(2, 30, 5)
+    X = dyn.rollout(x0, U)
+    xs = [x0]
+    for k in range(30):
+        xs.append(dyn.step(xs[-1], U[:, k]))
+    torch.testing.assert_close(X, torch.stack(xs, dim=-2), rtol=0, atol=1e-11)
+    Xd = ti.discretize(pair[0], 0.01, "backward_euler").rollout(x0, U)
+    torch.testing.assert_close(X, Xd, rtol=0, atol=1e-10)

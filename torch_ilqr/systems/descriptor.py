@@ -284,6 +284,7 @@ class DescriptorQuadraticSystem(ControlSystem):
         self._set_output(C)
         self._mass_factor = None  # (CyclicFactor, version key), built on the first mass solve
         self._convection = None  # (Burgers scale or None, stencil version key)
+        self._newton = None  # (BackwardEulerNewton, key), see backward_euler_newton
 
     def _set_output(self, C) -> None:
         n = self.state_dim
@@ -439,6 +440,16 @@ class DescriptorQuadraticSystem(ControlSystem):
         n, m = self.state_dim, self.control_dim
         return fx.expand(*lead, n, n), fu.expand(*lead, n, m)
 
+    def backward_euler_newton(self, dt: float, batch: int) -> BackwardEulerNewton:
+        """The Newton solver of backward-Euler steps for ``batch`` members (cached: rebuilt
+        when dt, batch or a buffer changes)."""
+        key = (float(dt), int(batch)) + tuple(
+            (t.data_ptr(), t._version, t.dtype, t.device)
+            for t in (self.E_diagonals, self.A_diagonals, self.stencil, self.F))
+        if self._newton is None or self._newton[1] != key:
+            self._newton = (BackwardEulerNewton(self, dt, batch), key)
+        return self._newton[0]
+
     def backward_euler_linearization(self, x_next: Tensor, dt: float):
         """The Jacobians of the backward-Euler step that ends at x_next (..., n), matrix-free
         (a ``BackwardEulerLinearization`` with Newton matrices E − dt (A + J_N(x_next)))."""
@@ -492,3 +503,175 @@ class BackwardEulerLinearization:
         n = self.newton.n
         AB = self.newton.solve(torch.cat([self.mass.dense(), self.input], dim=-1))
         return AB[..., :n], AB[..., n:]
+
+
+def _solve_cyclic_destroying(lo: np.ndarray, d: np.ndarray, up: np.ndarray, rhs: np.ndarray,
+                             work: np.ndarray, out: Tensor) -> bool:
+    """out = T⁻¹ rhs for one cyclic tridiagonal T = [lo, d, up] (n,) each, float64; lo, d, up
+    are overwritten (LAPACK gtsv in place), ``work`` is (2, n) C-contiguous scratch, ``out``
+    an (n,) tensor.  The Sherman–Morrison split of ``_corner_split``, without copies.
+    Returns False (out = NaN) when T is singular."""
+    beta, alpha = float(lo[0]), float(up[-1])
+    gamma = -float(d[0]) if d[0] != 0 else -1.0
+    d[0] -= gamma
+    d[-1] -= alpha * beta / gamma
+    work[0] = rhs
+    work[1] = 0.0
+    work[1, 0], work[1, -1] = gamma, alpha
+    (gtsv,) = scipy.linalg.get_lapack_funcs(("gtsv",), (d,))
+    *_, sol, info = gtsv(lo[1:], d, up[:-1], work.T, overwrite_dl=1, overwrite_d=1,
+                         overwrite_du=1, overwrite_b=1)
+    if info != 0:
+        out.fill_(float("nan"))
+        return False
+    y, z = sol[:, 0], sol[:, 1]
+    ratio = beta / gamma
+    factor = (y[0] + ratio * y[-1]) / (1.0 + z[0] + ratio * z[-1])
+    if out.device.type == "cpu":
+        torch.add(torch.from_numpy(y), torch.from_numpy(z), alpha=-float(factor), out=out)
+    else:
+        out.copy_(torch.from_numpy(y - factor * z))
+    return True
+
+
+class BackwardEulerNewton:
+    """Newton's method for one backward-Euler step of a descriptor system, O(n) per member:
+    R(y) = (E − dt A) y − dt N(y, y) − (E x + dt F u) = 0, Newton matrices
+    S(y) = E − dt (A + J_N(y)) cyclic tridiagonal.
+
+    Built by ``DescriptorQuadraticSystem.backward_euler_newton(dt, batch)``; it holds E − dt A,
+    ‖E⁻¹‖∞'s bound and work buffers for ``batch`` members (y is kept in a periodically padded
+    buffer, so neighbours are views, and R, S are formed in place: for Burgers' stencil from
+    one difference and one sum).  ``solve`` runs the iteration (see its docstring).
+    """
+
+    def __init__(self, form: DescriptorQuadraticSystem, dt: float, batch: int):
+        self.form, self.dt, self.batch = form, float(dt), int(batch)
+        n, like = form.state_dim, form.F
+        self.M = (form.mass_matrix - dt * form.linear_part).diagonals.contiguous()
+        self.lam = form.convection_scale()
+        self.mass_bound = float(form.mass_matrix.inverse_norm_bound())
+        self.A_norm = float(form.linear_part.abs_row_sum_max())
+        self.stencil_norm = float((form.stencil + form.stencil.mT).abs().sum())
+        self._pad = [like.new_empty(batch, n + 2) for _ in range(2)]
+        self._R = [like.new_empty(batch, n) for _ in range(2)]
+        self._S = [like.new_empty(batch, 3, n) for _ in range(2)]
+        self._tmp = like.new_empty(2, batch, n)
+        self._delta = like.new_empty(batch, n)
+        self._work = np.empty((2, n))
+
+    def _evaluate(self, which: int, c0: Tensor) -> None:
+        """R and S at the interior of pad[which] into R[which], S[which]."""
+        P, R, S = self._pad[which], self._R[which], self._S[which]
+        n = self.form.state_dim
+        P[:, 0], P[:, -1] = P[:, n], P[:, 1]
+        prev, here, nxt = P[:, :n], P[:, 1:n + 1], P[:, 2:]
+        Ml, Md, Mu = self.M.unbind(0)
+        Sl, Sd, Su = S.unbind(1)
+        if self.lam is None:
+            R.copy_(CyclicTridiagonal(self.M).matvec(here))
+            R.sub_(self.form.generic_stencil_form(here), alpha=self.dt).sub_(c0)
+            S.copy_(self.M - self.dt * self.form.generic_stencil_jacobian(here).diagonals)
+            return
+        k = self.dt * self.lam / 6.0
+        diff, total = self._tmp.unbind(0)
+        torch.sub(prev, nxt, out=diff)
+        torch.add(prev, here, out=total).add_(nxt)
+        torch.mul(Md, here, out=R)
+        R.addcmul_(Ml, prev).addcmul_(Mu, nxt).addcmul_(diff, total, value=-k).sub_(c0)
+        torch.add(Md, diff, alpha=-k, out=Sd)
+        torch.add(Ml, total, alpha=-k, out=Sl).add_(diff, alpha=-k)
+        torch.add(Mu, diff, alpha=-k, out=Su).add_(total, alpha=k)
+
+    def solve(self, x: Tensor, u: Tensor, guess: Tensor | None, newton_tol: float,
+              max_iter: int) -> tuple[Tensor, int]:
+        """y (batch, n) with R(y) = 0 from x (batch, n), u (batch, m), and the iterations run.
+
+        Tolerance: tol = max(newton_tol, floor) (1 + max|x|), floor = eps dt ‖E⁻¹‖∞
+        (‖A‖∞ + Σ|T + Tᵀ| max|x|), the rounding level of r = E⁻¹R (‖E⁻¹‖∞ by Varah's bound).
+        A member has converged when
+          (a) its residual is certified small, ‖E⁻¹‖∞ max|R(y)| <= tol (so max|r| <= tol; this
+              lets an exact ``guess`` pass with no solve), or
+          (b) after a full Newton step y ← y − δ its increment is small: max|δ| <= tol, or
+              θ/(1 − θ) max|δ| <= tol with θ = max|δ| / max|δ_prev| < 1 the observed rate
+              (the remaining error's estimate of Hairer & Wanner, §IV.8); no residual is
+              formed after that step.
+        A step that does not reduce max|R| is rejected and its length halved (its δ is kept;
+        the length doubles again, up to 1, after each accepted step).  After ``max_iter``
+        iterations a member that has not converged keeps its y if max|E⁻¹R(y)| <= 10 tol
+        (one mass solve, only then) and gets NaN otherwise; a non-finite member gets NaN.
+        """
+        form, dt, B = self.form, self.dt, self.batch
+        n = form.state_dim
+        c0 = form.mass_matrix.matvec(x).add_(u @ form.F.mT, alpha=dt)
+        xmax = x.abs().amax(-1)
+        eps = torch.finfo(x.dtype).eps
+        floor = eps * dt * self.mass_bound * (self.A_norm + self.stencil_norm * xmax)
+        tol = torch.clamp(floor, min=newton_tol) * (1.0 + xmax)
+        cur, trial = 0, 1
+        self._pad[cur][:, 1:n + 1] = x if guess is None else guess
+        self._evaluate(cur, c0)
+        Rmax = self._R[cur].abs().amax(-1)
+        done = self.mass_bound * Rmax <= tol
+        alive = torch.isfinite(Rmax)
+        length = torch.ones_like(Rmax)
+        dmax = torch.full_like(Rmax, float("inf"))
+        prev = torch.full_like(Rmax, float("inf"))
+        fresh = torch.zeros_like(done)  # members whose δ is the Newton step at their y
+        delta = self._delta
+        its = 0
+        for _ in range(max_iter):
+            active = ~done & alive
+            if not bool(active.any()):
+                break
+            its += 1
+            R, S = self._R[cur], self._S[cur]
+            for b in torch.nonzero(active & ~fresh).flatten().tolist():
+                Sb = S[b].numpy() if S.device.type == "cpu" else S[b].cpu().numpy()
+                ok = _solve_cyclic_destroying(Sb[0], Sb[1], Sb[2], R[b].cpu().numpy(),
+                                              self._work, delta[b])
+                alive[b] = ok
+            new = active & ~fresh
+            dmax_new = delta.abs().amax(-1)
+            dmax = torch.where(new, dmax_new, dmax)
+            theta = torch.where(torch.isfinite(prev), dmax / prev, torch.inf)
+            conv = active & alive & ((dmax <= tol) | ((theta < 1) & (theta / (1 - theta) * dmax
+                                                                     <= tol)))
+            fresh = fresh | new
+            Y = self._pad[cur][:, 1:n + 1]
+            if bool(conv.any()):
+                if bool(conv.all()):
+                    Y.sub_(delta)
+                else:
+                    Y.sub_(delta * conv.unsqueeze(-1))
+                done = done | conv
+            step = active & alive & ~conv
+            if not bool(step.any()):
+                continue
+            Yt = self._pad[trial][:, 1:n + 1]
+            torch.addcmul(Y, length.unsqueeze(-1), delta, value=-1.0, out=Yt)
+            self._evaluate(trial, c0)
+            Rmax_t = self._R[trial].abs().amax(-1)
+            better = step & (Rmax_t < Rmax)
+            if bool((better == step).all()) and bool(step.all()):
+                cur, trial = trial, cur
+            elif bool(better.any()):
+                idx = torch.nonzero(better).flatten()
+                for bufs in (self._pad, self._R, self._S):
+                    bufs[cur][idx] = bufs[trial][idx]
+            full = length == 1
+            prev = torch.where(better, torch.where(full, dmax, torch.inf), prev)
+            prev = torch.where(step & ~better, torch.inf, prev)
+            Rmax = torch.where(better, Rmax_t, Rmax)
+            fresh = fresh & ~better
+            length = torch.where(better, (2 * length).clamp(max=1.0),
+                                 torch.where(step, 0.5 * length, length))
+            done = done | (better & (self.mass_bound * Rmax <= tol))
+        y = self._pad[cur][:, 1:n + 1].clone()
+        left = ~done & alive
+        if bool(left.any()):
+            r = form.apply_mass_inverse(self._R[cur][left]).abs().amax(-1)
+            rescued = torch.zeros_like(done)
+            rescued[left] = r <= 10.0 * tol[left]
+            done = done | rescued
+        return torch.where((done & alive).unsqueeze(-1), y, torch.full_like(y, float("nan"))), its
