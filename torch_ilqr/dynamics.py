@@ -184,9 +184,13 @@ class DiscretizedSystem(DiscreteDynamics):
         lead = torch.broadcast_shapes(x0.shape[:-1], U.shape[:-2])
         X = x0.new_empty(*lead, N + 1, n)
         X[..., 0, :] = x0
+        guess = x0.new_empty(*lead, n)
+        form = self._descriptor()
         for k in range(N):
-            guess = None if k == 0 else 2.0 * X[..., k, :] - X[..., k - 1, :]
-            X[..., k + 1, :] = self.step(X[..., k, :], U[..., k, :], guess)
+            if k:
+                torch.sub(X[..., k, :], X[..., k - 1, :], out=guess).add_(X[..., k, :])
+            self._descriptor_step(form, X[..., k, :], U[..., k, :], guess if k else None,
+                                  out=X[..., k + 1, :])
         return X
 
     # -- steps ---------------------------------------------------------------------------
@@ -268,7 +272,8 @@ class DiscretizedSystem(DiscreteDynamics):
         failed = ~(rmax <= 10.0 * tol)
         return torch.where(failed[..., None], torch.full_like(y, float("nan")), y)
 
-    def _descriptor_step(self, form, x: Tensor, u: Tensor, guess: Tensor | None) -> Tensor:
+    def _descriptor_step(self, form, x: Tensor, u: Tensor, guess: Tensor | None,
+                         out: Tensor | None = None) -> Tensor:
         """Backward Euler for E ẋ = A x + N(x, x) + F u: solve
         R(y) = E (y − x) − dt (A y + N(y, y) + F u) = 0 by Newton, batched, O(n) per member.
 
@@ -283,7 +288,7 @@ class DiscretizedSystem(DiscreteDynamics):
         reduce max|R| rejects it and halves its step length (doubled again, up to 1, after
         each accepted step); a member not converged after newton_max_iter iterations keeps its
         y only if max|E⁻¹R| <= 10 tol and gets NaN otherwise (that member only).  Starts from
-        ``guess`` or y = x.  ``nominal_A`` is not used: one banded Newton step costs less than
+        ``guess`` or y = x; writes x⁺ to ``out`` (..., n) when given.  ``nominal_A`` is not used: one banded Newton step costs less than
         one product with the dense (n, n) matrix.
         """
         n = x.shape[-1]
@@ -297,9 +302,16 @@ class DiscretizedSystem(DiscreteDynamics):
                 u.expand(*lead, u.shape[-1]).reshape(B, u.shape[-1]),
                 None if guess is None else guess.expand(*lead, n).reshape(B, n))
         newton = form.backward_euler_newton(self.dt, B)
-        y, its = newton.solve(*flat, self.newton_tol, self.newton_max_iter)
+        dest = None
+        if out is not None:
+            dest = out.view(B, n) if out.is_contiguous() else out.reshape(B, n)
+        y, its = newton.solve(*flat, self.newton_tol, self.newton_max_iter, out=dest)
         self.implicit_steps += 1
         self.newton_iterations += its
+        if out is not None:
+            if y.data_ptr() != out.data_ptr():
+                out.copy_(y.reshape(out.shape))
+            return out
         return y.reshape(*lead, n)
 
     # -- Jacobians -----------------------------------------------------------------------

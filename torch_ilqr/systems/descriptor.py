@@ -505,6 +505,12 @@ class BackwardEulerLinearization:
         return AB[..., :n], AB[..., n:]
 
 
+def _abs_max(v: Tensor) -> Tensor:
+    """max|v| over the last dim, as max(max v, −min v): two reductions, no temporary (NaN
+    propagates)."""
+    return torch.maximum(v.amax(-1), v.amin(-1).neg_())
+
+
 def _solve_cyclic_destroying(lo: np.ndarray, d: np.ndarray, up: np.ndarray, rhs: np.ndarray,
                              work: np.ndarray, out: Tensor) -> bool:
     """out = T⁻¹ rhs for one cyclic tridiagonal T = [lo, d, up] (n,) each, float64; lo, d, up
@@ -556,36 +562,65 @@ class BackwardEulerNewton:
         self._pad = [like.new_empty(batch, n + 2) for _ in range(2)]
         self._R = [like.new_empty(batch, n) for _ in range(2)]
         self._S = [like.new_empty(batch, 3, n) for _ in range(2)]
-        self._tmp = like.new_empty(2, batch, n)
+        self._tmp = like.new_empty(2, batch, min(n, self.chunk))
+        self._c0 = like.new_empty(batch, n)
+        self._Ft = form.F.mT.contiguous()
         self._delta = like.new_empty(batch, n)
         self._work = np.empty((2, n))
 
+    # elementwise work runs in chunks of this many entries, so that its ~10 operands stay in
+    # cache at large n (one pass over memory instead of one per operation)
+    chunk = 1 << 14
+
+    def _halo(self, which: int) -> None:
+        P, n = self._pad[which], self.form.state_dim
+        P[:, 0], P[:, -1] = P[:, n], P[:, 1]
+
     def _evaluate(self, which: int, c0: Tensor) -> None:
         """R and S at the interior of pad[which] into R[which], S[which]."""
+        self._halo(which)
         P, R, S = self._pad[which], self._R[which], self._S[which]
         n = self.form.state_dim
-        P[:, 0], P[:, -1] = P[:, n], P[:, 1]
-        prev, here, nxt = P[:, :n], P[:, 1:n + 1], P[:, 2:]
-        Ml, Md, Mu = self.M.unbind(0)
-        Sl, Sd, Su = S.unbind(1)
         if self.lam is None:
+            here = P[:, 1:n + 1]
             R.copy_(CyclicTridiagonal(self.M).matvec(here))
             R.sub_(self.form.generic_stencil_form(here), alpha=self.dt).sub_(c0)
             S.copy_(self.M - self.dt * self.form.generic_stencil_jacobian(here).diagonals)
             return
         k = self.dt * self.lam / 6.0
-        diff, total = self._tmp.unbind(0)
-        torch.sub(prev, nxt, out=diff)
-        torch.add(prev, here, out=total).add_(nxt)
-        torch.mul(Md, here, out=R)
-        R.addcmul_(Ml, prev).addcmul_(Mu, nxt).addcmul_(diff, total, value=-k).sub_(c0)
-        torch.add(Md, diff, alpha=-k, out=Sd)
-        torch.add(Ml, total, alpha=-k, out=Sl).add_(diff, alpha=-k)
-        torch.add(Mu, diff, alpha=-k, out=Su).add_(total, alpha=k)
+        for i in range(0, n, self.chunk):
+            j = min(i + self.chunk, n)
+            prev, here, nxt = P[:, i:j], P[:, i + 1:j + 1], P[:, i + 2:j + 2]
+            Ml, Md, Mu = self.M[:, i:j].unbind(0)
+            Sl, Sd, Su = S[:, :, i:j].unbind(1)
+            Rc = R[:, i:j]
+            diff, total = self._tmp[:, :, :j - i].unbind(0)
+            torch.sub(prev, nxt, out=diff)
+            torch.add(prev, here, out=total).add_(nxt)
+            torch.mul(Md, here, out=Rc)
+            Rc.addcmul_(Ml, prev).addcmul_(Mu, nxt).addcmul_(diff, total, value=-k)
+            Rc.sub_(c0[:, i:j])
+            torch.add(Md, diff, alpha=-k, out=Sd)
+            torch.add(Ml, total, alpha=-k, out=Sl).add_(diff, alpha=-k)
+            torch.add(Mu, diff, alpha=-k, out=Su).add_(total, alpha=k)
+
+    def _constant(self, x: Tensor, u: Tensor) -> Tensor:
+        """c0 = E x + dt F u (batch, n), x written to pad[1] (scratch) for its neighbours."""
+        n, E = self.form.state_dim, self.form.E_diagonals
+        P, c0 = self._pad[1], self._c0
+        P[:, 1:n + 1] = x
+        self._halo(1)
+        for i in range(0, n, self.chunk):
+            j = min(i + self.chunk, n)
+            c = c0[:, i:j]
+            torch.mul(E[1, i:j], P[:, i + 1:j + 1], out=c)
+            c.addcmul_(E[0, i:j], P[:, i:j]).addcmul_(E[2, i:j], P[:, i + 2:j + 2])
+        return c0.addmm_(u, self._Ft, alpha=self.dt)
 
     def solve(self, x: Tensor, u: Tensor, guess: Tensor | None, newton_tol: float,
-              max_iter: int) -> tuple[Tensor, int]:
-        """y (batch, n) with R(y) = 0 from x (batch, n), u (batch, m), and the iterations run.
+              max_iter: int, out: Tensor | None = None) -> tuple[Tensor, int]:
+        """y (batch, n) with R(y) = 0 from x (batch, n), u (batch, m), and the iterations run;
+        y is written to ``out`` (batch, n) when given.
 
         Tolerance: tol = max(newton_tol, floor) (1 + max|x|), floor = eps dt ‖E⁻¹‖∞
         (‖A‖∞ + Σ|T + Tᵀ| max|x|), the rounding level of r = E⁻¹R (‖E⁻¹‖∞ by Varah's bound).
@@ -603,15 +638,15 @@ class BackwardEulerNewton:
         """
         form, dt, B = self.form, self.dt, self.batch
         n = form.state_dim
-        c0 = form.mass_matrix.matvec(x).add_(u @ form.F.mT, alpha=dt)
-        xmax = x.abs().amax(-1)
+        c0 = self._constant(x, u)
+        xmax = _abs_max(x)
         eps = torch.finfo(x.dtype).eps
         floor = eps * dt * self.mass_bound * (self.A_norm + self.stencil_norm * xmax)
         tol = torch.clamp(floor, min=newton_tol) * (1.0 + xmax)
         cur, trial = 0, 1
         self._pad[cur][:, 1:n + 1] = x if guess is None else guess
         self._evaluate(cur, c0)
-        Rmax = self._R[cur].abs().amax(-1)
+        Rmax = _abs_max(self._R[cur])
         done = self.mass_bound * Rmax <= tol
         alive = torch.isfinite(Rmax)
         length = torch.ones_like(Rmax)
@@ -632,7 +667,7 @@ class BackwardEulerNewton:
                                               self._work, delta[b])
                 alive[b] = ok
             new = active & ~fresh
-            dmax_new = delta.abs().amax(-1)
+            dmax_new = _abs_max(delta)
             dmax = torch.where(new, dmax_new, dmax)
             theta = torch.where(torch.isfinite(prev), dmax / prev, torch.inf)
             conv = active & alive & ((dmax <= tol) | ((theta < 1) & (theta / (1 - theta) * dmax
@@ -651,7 +686,7 @@ class BackwardEulerNewton:
             Yt = self._pad[trial][:, 1:n + 1]
             torch.addcmul(Y, length.unsqueeze(-1), delta, value=-1.0, out=Yt)
             self._evaluate(trial, c0)
-            Rmax_t = self._R[trial].abs().amax(-1)
+            Rmax_t = _abs_max(self._R[trial])
             better = step & (Rmax_t < Rmax)
             if bool((better == step).all()) and bool(step.all()):
                 cur, trial = trial, cur
@@ -667,11 +702,14 @@ class BackwardEulerNewton:
             length = torch.where(better, (2 * length).clamp(max=1.0),
                                  torch.where(step, 0.5 * length, length))
             done = done | (better & (self.mass_bound * Rmax <= tol))
-        y = self._pad[cur][:, 1:n + 1].clone()
+        y = self._pad[cur][:, 1:n + 1]
+        y = y.clone() if out is None else out.copy_(y)
         left = ~done & alive
         if bool(left.any()):
             r = form.apply_mass_inverse(self._R[cur][left]).abs().amax(-1)
             rescued = torch.zeros_like(done)
             rescued[left] = r <= 10.0 * tol[left]
             done = done | rescued
-        return torch.where((done & alive).unsqueeze(-1), y, torch.full_like(y, float("nan"))), its
+        if not bool((done & alive).all()):
+            y[~(done & alive)] = float("nan")
+        return y, its
