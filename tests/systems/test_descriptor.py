@@ -202,3 +202,40 @@ def test_descriptor_rollout_with_extrapolated_guesses_matches_steps(pair):
     torch.testing.assert_close(X, torch.stack(xs, dim=-2), rtol=0, atol=1e-11)
     Xd = ti.discretize(pair[0], 0.01, "backward_euler").rollout(x0, U)
     torch.testing.assert_close(X, Xd, rtol=0, atol=1e-10)
+
+
+def test_non_finite_member_is_nan_alone(pair):
+    dyn = ti.discretize(pair[1], 0.01, "backward_euler")
+    x = pair[0].x0.expand(4, 101).clone()
+    x[2, 5] = float("nan")
+    y = dyn.step(x, torch.zeros(4, 5, dtype=F64))
+    assert torch.isnan(y[2]).all() and torch.isfinite(y[[0, 1, 3]]).all()
+    torch.testing.assert_close(y[0], y[3], rtol=0, atol=0)
+
+
+def test_newton_kernels_agree(pair):
+    """The constant-diagonal, the per-entry-diagonal and the generic-stencil evaluations of
+    the backward-Euler residual and Newton matrices agree, and so do their steps."""
+    form = pair[1].descriptor
+    x, c0 = 0.3 * _randn(3, 101, seed=14), _randn(3, 101, seed=15)
+    newton = form.backward_euler_newton(0.01, 3)
+    assert newton._scalar is not None and newton.lam == 1.0
+    out = []
+    for scalar, lam in ((newton._scalar, 1.0), (None, 1.0), (None, None)):
+        newton._scalar, newton.lam = scalar, lam
+        newton._pad[0][:, 1:-1] = x
+        newton._evaluate(0, c0)
+        out.append((newton._R[0].clone(), newton._S[0].clone()))
+    form._newton = None
+    for R, S in out[1:]:
+        torch.testing.assert_close(R, out[0][0], rtol=0, atol=1e-15)
+        torch.testing.assert_close(S, out[0][1], rtol=0, atol=1e-15)
+    from torch_ilqr.systems.descriptor import DescriptorQuadraticSystem
+    generic = DescriptorQuadraticSystem(form.E_diagonals, form.A_diagonals,
+                                        form.stencil + 0.0 * torch.eye(3, dtype=F64), form.F)
+    generic.convection_scale = lambda: None  # force the generic stencil path
+    y0 = pair[0].x0.expand(2, 101)
+    u = _randn(2, 5, seed=16)
+    a = ti.discretize(pair[1], 0.01, "backward_euler").step(y0, u)
+    b = ti.discretize(generic, 0.01, "backward_euler").step(y0, u)
+    torch.testing.assert_close(a, b, rtol=0, atol=1e-12)

@@ -556,6 +556,9 @@ class BackwardEulerNewton:
         n, like = form.state_dim, form.F
         self.M = (form.mass_matrix - dt * form.linear_part).diagonals.contiguous()
         self.lam = form.convection_scale()
+        Mc = self.M.double().cpu()
+        const = bool((Mc == Mc[:, :1]).all()) and float(Mc[0, 0]) == float(Mc[2, 0])
+        self._scalar = (float(Mc[0, 0]), float(Mc[1, 0])) if const else None
         self.mass_bound = float(form.mass_matrix.inverse_norm_bound())
         self.A_norm = float(form.linear_part.abs_row_sum_max())
         self.stencil_norm = float((form.stencil + form.stencil.mT).abs().sum())
@@ -591,6 +594,10 @@ class BackwardEulerNewton:
         for i in range(0, n, self.chunk):
             j = min(i + self.chunk, n)
             prev, here, nxt = P[:, i:j], P[:, i + 1:j + 1], P[:, i + 2:j + 2]
+            if self._scalar is not None:  # E − dt A = tridiag(ml, md, ml), constant
+                self._evaluate_scalar(prev, here, nxt, R[:, i:j], S[:, :, i:j], c0[:, i:j], k,
+                                      j - i)
+                continue
             Ml, Md, Mu = self.M[:, i:j].unbind(0)
             Sl, Sd, Su = S[:, :, i:j].unbind(1)
             Rc = R[:, i:j]
@@ -603,6 +610,21 @@ class BackwardEulerNewton:
             torch.add(Md, diff, alpha=-k, out=Sd)
             torch.add(Ml, total, alpha=-k, out=Sl).add_(diff, alpha=-k)
             torch.add(Mu, diff, alpha=-k, out=Su).add_(total, alpha=k)
+
+    def _evaluate_scalar(self, prev, here, nxt, R, S, c0, k, width) -> None:
+        """One chunk of R, S when E − dt A has constant diagonals ml, md, ml: with
+        d = prev − nxt, s = prev + here + nxt, t = ml − k d:
+        R = (md − ml) here + s t − c0, S = [t − k s, t + (md − ml), t + k s]."""
+        ml, md = self._scalar
+        diff, total = self._tmp[:, :, :width].unbind(0)
+        Sl, Sd, Su = S.unbind(1)
+        torch.sub(prev, nxt, out=diff)
+        torch.add(prev, here, out=total).add_(nxt)
+        t = diff.mul_(-k).add_(ml)
+        torch.mul(total, t, out=R).add_(here, alpha=md - ml).sub_(c0)
+        torch.add(t, md - ml, out=Sd)
+        torch.add(t, total, alpha=-k, out=Sl)
+        torch.add(t, total, alpha=k, out=Su)
 
     def _constant(self, x: Tensor, u: Tensor) -> Tensor:
         """c0 = E x + dt F u (batch, n), x written to pad[1] (scratch) for its neighbours."""
