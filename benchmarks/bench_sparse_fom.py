@@ -1,7 +1,9 @@
 """Sparse (descriptor) Burgers FOM: build cost, backward-Euler rollout, banded linearization.
 
-    OMP_NUM_THREADS=1 python benchmarks/bench_sparse_fom.py [--sizes 1e5 1e6] [--steps 500]
-        [--repeat 1] [--no-lin]
+    PYTHONPATH=. OMP_NUM_THREADS=1 python benchmarks/bench_sparse_fom.py [--sizes 1e5 1e6]
+        [--steps 500] [--repeat 1] [--no-lin]
+
+(PYTHONPATH=. from the repository root times this checkout, not an installed copy.)
 
 Setup: ε = 5e-4, m = 5, Galerkin inputs, z0 = "sin", dt = 0.01, backward Euler, one thread,
 the control u_i(t) = 0.1 sin(i t), i = 1..m, t = k dt.  Each size runs in a fresh subprocess
@@ -46,9 +48,12 @@ def one(n: int, steps: int, repeat: int = 1) -> dict:
         t = time.perf_counter()
         X = dyn.rollout(x0, U)
         best = min(best, time.perf_counter() - t)
-    return dict(n=n, build=build, peak=_rss_mb(), rollout=best,
-                finite=bool(torch.isfinite(X).all()), its=dyn.newton_iterations / dyn.implicit_steps,
-                xmax=float(X.abs().max()))
+    peak = _rss_mb()
+    rows = X.unbind(-2)  # per-state reductions: no temporary the size of X
+    return dict(n=n, build=build, peak=peak, rollout=best,
+                finite=all(bool(torch.isfinite(x).all()) for x in rows),
+                its=dyn.newton_iterations / dyn.implicit_steps,
+                xmax=max(float(x.abs().max()) for x in rows))
 
 
 def linearization(n: int, steps: int) -> float:

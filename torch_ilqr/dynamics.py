@@ -288,8 +288,9 @@ class DiscretizedSystem(DiscreteDynamics):
         reduce max|R| rejects it and halves its step length (doubled again, up to 1, after
         each accepted step); a member not converged after newton_max_iter iterations keeps its
         y only if max|E⁻¹R| <= 10 tol and gets NaN otherwise (that member only).  Starts from
-        ``guess`` or y = x; writes x⁺ to ``out`` (..., n) when given.  ``nominal_A`` is not used: one banded Newton step costs less than
-        one product with the dense (n, n) matrix.
+        ``guess`` (``rollout`` passes the linear extrapolation 2 x_k − x_{k−1}) or y = x; writes
+        x⁺ to ``out`` (..., n) when given.  ``nominal_A`` is not used: one banded Newton step
+        costs less than one product with the dense (n, n) matrix.
         """
         n = x.shape[-1]
         lead = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])

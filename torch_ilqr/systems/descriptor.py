@@ -15,10 +15,16 @@ Building blocks:
       hooks that ``DiscretizedSystem`` uses for O(n) backward-Euler steps
       (``descriptor_form``, ``mass_matrix``, ``rhs_jacobian``).
 
+Backward-Euler steps go through ``BackwardEulerNewton`` (``backward_euler_newton``): residual and
+Newton matrices formed in place in preallocated buffers (Burgers' convection in closed form),
+gtsv in place per member, and a Newton-increment convergence test, so no mass solve runs per
+iteration.
+
 The LAPACK solves run in numpy on the CPU (tensors on another device are copied there and
-back).  They loop over batch members in Python; a vectorised cyclic Thomas sweep in torch
-would instead be sequential in n (n small torch ops per solve).  That choice is by estimate,
-not yet by measurement.
+back).  They loop over batch members in Python.  A batch-vectorised cyclic Thomas sweep in
+torch would be sequential in n: about 8 small torch ops per row at a few µs each, i.e. seconds
+per solve at n = 1e5, against about 2.5 ms for one member's gtsv (2 right-hand sides) measured
+on one core; so the per-member loop stays (its Python overhead is one call per member).
 """
 
 from __future__ import annotations
@@ -658,7 +664,7 @@ class BackwardEulerNewton:
         iterations a member that has not converged keeps its y if max|E⁻¹R(y)| <= 10 tol
         (one mass solve, only then) and gets NaN otherwise; a non-finite member gets NaN.
         """
-        form, dt, B = self.form, self.dt, self.batch
+        form, dt = self.form, self.dt
         n = form.state_dim
         c0 = self._constant(x, u)
         xmax = _abs_max(x)
