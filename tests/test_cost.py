@@ -83,3 +83,18 @@ def test_sparse_weight_must_be_symmetric_psd():
                          torch.eye(2))
     with pytest.raises(ValueError, match=r"Qf must have shape \(2, 2\)"):
         ti.QuadraticCost(scipy.sparse.eye(2), torch.eye(1), scipy.sparse.eye(3))
+
+
+def test_sparse_matvec_in_chunks_equals_one_product(monkeypatch):
+    import scipy.sparse
+
+    from torch_ilqr import _sparse
+
+    S = scipy.sparse.random(30, 20, density=0.3, random_state=0, format="csr")
+    M = _sparse.SparseMatrix.from_scipy(S)
+    x = torch.randn(4, 7, 20, generator=torch.Generator().manual_seed(0))
+    whole = M.matvec(x)
+    monkeypatch.setattr(_sparse, "CHUNK_ENTRIES", 3 * M.values.numel())  # 3 rows a chunk
+    torch.testing.assert_close(M.matvec(x), whole, rtol=1e-14, atol=1e-14)
+    torch.testing.assert_close(whole, x @ torch.as_tensor(S.toarray()).mT, rtol=1e-12,
+                               atol=1e-12)

@@ -14,6 +14,8 @@ from torch import Tensor, nn
 
 # below this size a sparse weight's definiteness is checked by a dense eigendecomposition
 DENSE_CHECK_MAX = 2000
+# largest temporary of SparseMatrix.matvec, in entries (2**24 float64 = 128 MiB)
+CHUNK_ENTRIES = 2**24
 
 
 def _numpy(t: Tensor) -> np.ndarray:
@@ -39,9 +41,18 @@ class SparseMatrix(nn.Module):
                    torch.as_tensor(S.data, dtype=dtype, device=device), S.shape)
 
     def matvec(self, x: Tensor) -> Tensor:
-        """S x (..., p) from x (..., n)."""
-        prod = self.values * x.index_select(-1, self.cols)
-        return x.new_zeros(*x.shape[:-1], self.shape[0]).index_add_(-1, self.rows, prod)
+        """S x (..., p) from x (..., n).  The leading dims are processed in chunks so that the
+        temporary (chunk, nnz) products stay below CHUNK_ENTRIES entries (a trajectory of
+        n = 10⁶ states is never copied nnz/n times at once)."""
+        lead, n = x.shape[:-1], x.shape[-1]
+        flat = x.reshape(-1, n)
+        out = x.new_zeros(flat.shape[0], self.shape[0])
+        step = max(1, CHUNK_ENTRIES // max(self.values.numel(), 1))
+        for lo in range(0, flat.shape[0], step):
+            rows = flat[lo:lo + step]
+            prod = self.values * rows.index_select(-1, self.cols)
+            out[lo:lo + step].index_add_(-1, self.rows, prod)
+        return out.reshape(*lead, self.shape[0])
 
     def dense(self) -> Tensor:
         out = self.values.new_zeros(self.shape)
