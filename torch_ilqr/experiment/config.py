@@ -2,9 +2,9 @@
 
 Groups shared by every app: ``system`` (one schema per option), ``solver``, ``rom``,
 ``logger``; then the sections of single apps (``open_loop``, ``closed_loop``, ``feedback``,
-``mpc``, ``robustness``, ``coarse_to_fine``, ``scaling``).  Each app has its own root schema
-(``JobConfig`` plus only the sections it reads), so a job's config and its TensorBoard hparams
-hold nothing of other apps.
+``mpc``, ``robustness``, ``coarse_to_fine``, ``scaling``, ``large_scale``).  Each app has its
+own root schema (``JobConfig`` plus only the sections it reads), so a job's config and its
+TensorBoard hparams hold nothing of other apps.
 
 One defaults source per model: a system schema's fields and defaults are read from the
 signature of its problem factory in ``torch_ilqr.problems`` (and of the system class it
@@ -180,6 +180,17 @@ class ScalingConfig:
     profile: bool = False        # cProfile the FOM solve: time in linearize/backward/forward
 
 
+@dataclass
+class LargeScaleConfig:
+    """One job measures one mesh size n = system.n: every phase of reduce-then-solve (and the
+    FOM verification) with its wall and CPU time and its peak memory."""
+
+    fom_ilqr: bool = True        # iLQR on the FOM itself as the reference ...
+    fom_max_n: int = 200         # ... only while n <= fom_max_n (dense n x n Jacobians)
+    feedback: bool = True        # also deploy the ROM's LQR gains on the FOM
+    sample_ms: float = 10.0      # interval of the RSS sampling thread of each phase
+
+
 # -- root schemas, one per app --------------------------------------------------------------------
 @dataclass
 class JobConfig:
@@ -226,9 +237,15 @@ class ScalingJobConfig(JobConfig):
     scaling: ScalingConfig = field(default_factory=ScalingConfig)
 
 
+@dataclass
+class LargeScaleJobConfig(JobConfig):
+    large_scale: LargeScaleConfig = field(default_factory=LargeScaleConfig)
+
+
 APP_SCHEMAS = {"low_dimensional": JobConfig, "thesis_burgers": ThesisBurgersConfig,
                "feedback": FeedbackJobConfig, "robustness": RobustnessJobConfig,
-               "coarse_to_fine": CoarseToFineJobConfig, "scaling": ScalingJobConfig}
+               "coarse_to_fine": CoarseToFineJobConfig, "scaling": ScalingJobConfig,
+               "large_scale": LargeScaleJobConfig}
 
 
 def register_configs() -> None:
