@@ -149,3 +149,93 @@ def test_bad_input_tensors(pair):
     with pytest.raises(ValueError, match="banded_linearization needs"):
         ti.discretize(pair[0], 0.01, "backward_euler").banded_linearization(
             torch.zeros(2, 101, dtype=F64), torch.zeros(1, 5, dtype=F64))
+
+
+def test_closed_form_convection_equals_generic_stencil():
+    form = Burgers(1000, sparse=True).descriptor
+    assert form.convection_scale() == 1.0
+    x = _randn(3, 1000, seed=12)
+    N, Ng = form.stencil_form(x), form.generic_stencil_form(x)
+    assert float((N - Ng).abs().max()) <= 1e-14 * float(Ng.abs().max())
+    J, Jg = form.stencil_jacobian(x).diagonals, form.generic_stencil_jacobian(x).diagonals
+    assert float((J - Jg).abs().max()) <= 1e-14 * float(Jg.abs().max())
+    # a scaled Burgers stencil keeps the closed form; any other stencil takes the generic path
+    from torch_ilqr.systems.descriptor import DescriptorQuadraticSystem
+    args = (form.E_diagonals, form.A_diagonals)
+    scaled = DescriptorQuadraticSystem(*args, 2.0 * form.stencil, form.F)
+    assert scaled.convection_scale() == 2.0
+    torch.testing.assert_close(scaled.stencil_form(x), 2.0 * Ng, rtol=1e-14, atol=1e-14)
+    other = DescriptorQuadraticSystem(*args, form.stencil + 0.1 * torch.eye(3, dtype=F64), form.F)
+    assert other.convection_scale() is None
+    torch.testing.assert_close(other.stencil_form(x), other.generic_stencil_form(x),
+                               rtol=0, atol=0)
+
+
+def test_newton_increment_test_and_exact_guess(pair):
+    dense, sparse = pair
+    dyn = ti.discretize(sparse, 0.01, "backward_euler")
+    x = dense.x0 * torch.linspace(0.5, 2.0, 16, dtype=F64)[:, None]
+    u = _randn(16, 5, seed=13)
+    y = dyn.step(x, u)
+    # converged by the increment test: the residual r = E⁻¹R is at the tolerance's level
+    form = sparse.descriptor
+    R = form.mass_matrix.matvec(y - x) - 0.01 * form.rhs(y, u)
+    assert float(form.apply_mass_inverse(R).abs().max()) < 1e-11
+    # batched members equal the same members stepped one at a time
+    for b in (0, 7, 15):
+        torch.testing.assert_close(dyn.step(x[b], u[b]), y[b], rtol=0, atol=1e-13)
+    # the exact solution as guess passes the certified residual test with no solve
+    its = dyn.newton_iterations
+    torch.testing.assert_close(dyn.step(x, u, guess=y), y, rtol=0, atol=0)
+    assert dyn.newton_iterations == its
+
+
+def test_descriptor_rollout_with_extrapolated_guesses_matches_steps(pair):
+    dyn = ti.discretize(pair[1], 0.01, "backward_euler")
+    x0 = pair[0].x0 * torch.tensor([1.0, 1.5], dtype=F64)[:, None]
+    U = 0.1 * torch.sin(0.01 * torch.arange(30, dtype=F64)[:, None]
+                        * torch.arange(1, 6, dtype=F64)).expand(2, 30, 5)
+    X = dyn.rollout(x0, U)
+    xs = [x0]
+    for k in range(30):
+        xs.append(dyn.step(xs[-1], U[:, k]))
+    torch.testing.assert_close(X, torch.stack(xs, dim=-2), rtol=0, atol=1e-11)
+    Xd = ti.discretize(pair[0], 0.01, "backward_euler").rollout(x0, U)
+    torch.testing.assert_close(X, Xd, rtol=0, atol=1e-10)
+
+
+def test_non_finite_member_is_nan_alone(pair):
+    dyn = ti.discretize(pair[1], 0.01, "backward_euler")
+    x = pair[0].x0.expand(4, 101).clone()
+    x[2, 5] = float("nan")
+    y = dyn.step(x, torch.zeros(4, 5, dtype=F64))
+    assert torch.isnan(y[2]).all() and torch.isfinite(y[[0, 1, 3]]).all()
+    torch.testing.assert_close(y[0], y[3], rtol=0, atol=0)
+
+
+def test_newton_kernels_agree(pair):
+    """The constant-diagonal, the per-entry-diagonal and the generic-stencil evaluations of
+    the backward-Euler residual and Newton matrices agree, and so do their steps."""
+    form = pair[1].descriptor
+    x, c0 = 0.3 * _randn(3, 101, seed=14), _randn(3, 101, seed=15)
+    newton = form.backward_euler_newton(0.01, 3)
+    assert newton._scalar is not None and newton.lam == 1.0
+    out = []
+    for scalar, lam in ((newton._scalar, 1.0), (None, 1.0), (None, None)):
+        newton._scalar, newton.lam = scalar, lam
+        newton._pad[0][:, 1:-1] = x
+        newton._evaluate(0, c0)
+        out.append((newton._R[0].clone(), newton._S[0].clone()))
+    form._newton = None
+    for R, S in out[1:]:
+        torch.testing.assert_close(R, out[0][0], rtol=0, atol=1e-15)
+        torch.testing.assert_close(S, out[0][1], rtol=0, atol=1e-15)
+    from torch_ilqr.systems.descriptor import DescriptorQuadraticSystem
+    generic = DescriptorQuadraticSystem(form.E_diagonals, form.A_diagonals,
+                                        form.stencil + 0.0 * torch.eye(3, dtype=F64), form.F)
+    generic.convection_scale = lambda: None  # force the generic stencil path
+    y0 = pair[0].x0.expand(2, 101)
+    u = _randn(2, 5, seed=16)
+    a = ti.discretize(pair[1], 0.01, "backward_euler").step(y0, u)
+    b = ti.discretize(generic, 0.01, "backward_euler").step(y0, u)
+    torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
