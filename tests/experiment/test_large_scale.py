@@ -115,3 +115,16 @@ def test_report_on_the_study(study, tmp_path):
     assert set(summary["convergence"]) == {"uncontrolled", "bt/open_loop", "bt/feedback",
                                            "lqgbt/open_loop", "lqgbt/feedback"}
     assert summary["comparison"]["open_loop"]["meshes"][-1]["n"] == 400
+
+
+def test_chunked_cost_is_the_cost():
+    import torch_ilqr as ti
+    from torch_ilqr.experiment.large_scale import chunked_cost, max_abs
+
+    p = ti.problems.burgers(n=50, horizon=7, input_matrix="galerkin", outputs=5,
+                            state_cost="mass", sparse=True, input_weight=0.01)
+    U = 0.1 * torch.randn(2, 7, 5, dtype=torch.float64)
+    X = p.dynamics.rollout(p.x0.expand(2, -1), U)
+    for steps in (1, 3, 7, 32):
+        assert torch.allclose(chunked_cost(p.cost, X, U, steps), p.cost.evaluate(X, U))
+    assert max_abs(X) == float(X.abs().max())

@@ -16,7 +16,8 @@ large_scale.sample_ms during the phase, and of the process peak (getrusage) when
 the phase (then the process peak was reached inside it).
 
 python experiments/large_scale.py system.n=10000
-    results.json: n, horizon, dt, order, phases {name: {wall_s, cpu_s, peak_rss_gb, samples}},
+    results.json: status ("running": rewritten after every phase; then "complete"), n,
+                  horizon, dt, order, phases {name: {wall_s, cpu_s, peak_rss_gb, samples}},
                   bt / lqgbt {ranks, iterations, residuals, singular_values, error_bound,
                   num_exact, rom_cost, rom_iterations, fom_cost_open_loop, fom_cost_feedback,
                   max_abs_x_open_loop, max_abs_x_feedback, ...}, uncontrolled_cost,
@@ -37,17 +38,19 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from torch import Tensor
 
 import torch_ilqr as ti
 from torch_ilqr.experiment.app import setup
 from torch_ilqr.experiment.builders import build_problem, log, make_solver, methods_of, solve
-from torch_ilqr.experiment.outputs import Outputs
+from torch_ilqr.experiment.outputs import Outputs, save_results
 from torch_ilqr.experiment.scaling.measure import peak_rss_gb
-from torch_ilqr.rollout import AffinePolicy, Rollout, simulate
+from torch_ilqr.rollout import AffinePolicy, simulate
 
 STATM = Path("/proc/self/statm")
 PAGE_BYTES = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 LEADING_VALUES = 10      # singular values kept in results.json
+COST_STEPS = 32          # time steps per block of the FOM cost evaluation
 
 
 # -- measuring -------------------------------------------------------------------------------
@@ -91,14 +94,16 @@ class RssSampler:
 class PhaseMeter:
     """Wall and CPU time and peak memory of named phases: ``with meter.phase("build"): ...``.
 
-    ``phases``: name -> {wall_s, cpu_s, peak_rss_gb, samples}, in the order run.
+    ``phases``: name -> {wall_s, cpu_s, peak_rss_gb, samples}, in the order run;
+    ``on_phase()`` runs after each (e.g. to save what was measured so far).
     """
 
-    def __init__(self, sample_ms: float = 10.0, *, verbose: bool = True):
+    def __init__(self, sample_ms: float = 10.0, *, verbose: bool = True, on_phase=None):
         if not sample_ms > 0:
             raise ValueError(f"sample_ms must be > 0, got {sample_ms!r}")
         self.interval_s = sample_ms / 1000.0
         self.verbose = verbose
+        self.on_phase = on_phase  # called with no arguments after every phase
         self.phases: dict[str, dict] = {}
 
     @contextmanager
@@ -120,6 +125,8 @@ class PhaseMeter:
             if self.verbose:
                 log.info("phase %-18s %9.3f s wall %9.3f s CPU  peak RSS %.3f GB", name, wall,
                          cpu, peak)
+            if self.on_phase is not None:
+                self.on_phase()
 
 
 def environment(cfg: DictConfig) -> dict:
@@ -153,9 +160,32 @@ def finite(value) -> float:
     return v if math.isfinite(v) else math.inf
 
 
-def rollout_summary(roll: Rollout) -> tuple[float, float]:
-    """(FOM cost, max |x| over the trajectory) of a rollout X (1, N+1, n)."""
-    return finite(roll.cost.reshape(-1)[0]), finite(roll.X.abs().max())
+def chunked_cost(cost: ti.QuadraticCost, X: Tensor, U: Tensor, steps: int = COST_STEPS
+                 ) -> Tensor:
+    """``cost.evaluate(X, U)`` (B,) summed over blocks of ``steps`` time steps, X (B, N+1, n),
+    U (B, N, m): the sparse state weight's products then need O(steps · n) memory instead of
+    several copies of X (about 8 at nnz = 3n), which at n = 1e6, N = 500 would not fit."""
+    N = U.shape[-2]
+    total = cost.terminal(X[..., N, :])
+    for k in range(0, N, steps):
+        stop = min(k + steps, N)
+        total = total + cost.running(X[..., k:stop, :], U[..., k:stop, :]).sum(-1)
+    return total
+
+
+def max_abs(X: Tensor) -> float:
+    """max |x| over a trajectory without a copy of X (inf when X is not finite)."""
+    lo, hi = torch.aminmax(X)
+    return finite(torch.maximum(-lo, hi))
+
+
+def fom_rollout(problem, policy: AffinePolicy, observe=None) -> tuple[float, float]:
+    """``simulate`` the policy on the FOM from x0; (its FOM cost, max |x|), inf for a rollout
+    that blew up.  The cost is evaluated in blocks of time steps (``chunked_cost``)."""
+    roll = simulate(problem.dynamics, problem.x0, policy, observe=observe)
+    if not bool(roll.finite.all()):
+        return math.inf, math.inf
+    return finite(chunked_cost(problem.cost, roll.X, roll.U).reshape(-1)[0]), max_abs(roll.X)
 
 
 def reduction_summary(proj: ti.reduction.Projection, order: int) -> dict:
@@ -178,16 +208,13 @@ def deploy(problem, rom, res: ti.ILQRResult, *, feedback: bool, meter: PhaseMete
     meter = meter or PhaseMeter()
     out = {}
     with meter.phase(f"{prefix}open_loop"):
-        roll = simulate(problem.dynamics, problem.x0, AffinePolicy(res.U), cost=problem.cost)
-    out["fom_cost_open_loop"], out["max_abs_x_open_loop"] = rollout_summary(roll)
-    del roll
+        out["fom_cost_open_loop"], out["max_abs_x_open_loop"] = fom_rollout(
+            problem, AffinePolicy(res.U))
     if feedback:
         with meter.phase(f"{prefix}feedback"):
             policy = AffinePolicy.from_trajectory(rom.dynamics, rom.cost, res.X, res.U)
-            roll = simulate(problem.dynamics, problem.x0, policy, observe=rom.system.restrict,
-                            cost=problem.cost)
-        out["fom_cost_feedback"], out["max_abs_x_feedback"] = rollout_summary(roll)
-        del roll
+            out["fom_cost_feedback"], out["max_abs_x_feedback"] = fom_rollout(
+                problem, policy, observe=rom.system.restrict)
     return out
 
 
@@ -216,9 +243,7 @@ def method_entry(cfg: DictConfig, problem, method: str, meter: PhaseMeter) -> di
 def uncontrolled(problem, meter: PhaseMeter) -> dict:
     """The FOM under u = 0: its cost and max |x|."""
     with meter.phase("uncontrolled"):
-        roll = simulate(problem.dynamics, problem.x0, AffinePolicy(problem.zero_controls()),
-                        cost=problem.cost)
-    cost, peak = rollout_summary(roll)
+        cost, peak = fom_rollout(problem, AffinePolicy(problem.zero_controls()))
     return {"uncontrolled_cost": cost, "uncontrolled_max_abs_x": peak}
 
 
@@ -227,7 +252,7 @@ def fom_reference(cfg: DictConfig, problem, meter: PhaseMeter) -> dict:
     with meter.phase("fom_ilqr"):
         res = make_solver(problem, cfg.solver).solve(problem.x0, problem.zero_controls())
     return {"cost": finite(res.cost), "iterations": int(res.iterations),
-            "status": res.statuses()[0].name.lower(), "max_abs_x": finite(res.X.abs().max())}
+            "status": res.statuses()[0].name.lower(), "max_abs_x": max_abs(res.X)}
 
 
 def metrics_of(results: dict, methods: list[str]) -> dict[str, float]:
@@ -244,20 +269,26 @@ def run(cfg: DictConfig, out_dir) -> dict:
     dtype = setup(cfg)
     out = Outputs(cfg, out_dir)
     methods = methods_of(cfg)
-    meter = PhaseMeter(cfg.large_scale.sample_ms)
-    results: dict = {"warmup_s": warm_up(cfg, dtype, methods), "environment": environment(cfg)}
+    results: dict = {"status": "running", "n": int(cfg.system.n),
+                     "horizon": int(cfg.system.horizon), "dt": float(cfg.system.dt),
+                     "order": int(cfg.rom.order), "methods": methods,
+                     "warmup_s": warm_up(cfg, dtype, methods), "environment": environment(cfg)}
+
+    def checkpoint() -> None:  # a job stopped mid-way leaves the phases it finished
+        save_results(out.dir, dict(results, phases=meter.phases,
+                                   process_peak_rss_gb=peak_rss_gb()))
+
+    meter = PhaseMeter(cfg.large_scale.sample_ms, on_phase=checkpoint)
     with meter.phase("build"):
         problem = build_problem(cfg.system, dtype)
     n = problem.dynamics.state_dim
-    results.update(n=n, horizon=problem.horizon, dt=problem.dt, order=int(cfg.rom.order),
-                   methods=methods)
+    results.update(n=n, horizon=problem.horizon, dt=problem.dt)
     log.info("large scale: n = %d, N = %d, dt = %g", n, problem.horizon, problem.dt)
     results.update(uncontrolled(problem, meter))
     for method in methods:
         results[method] = method_entry(cfg, problem, method, meter)
     if cfg.large_scale.fom_ilqr and n <= cfg.large_scale.fom_max_n:
         results["fom_ilqr"] = fom_reference(cfg, problem, meter)
-    results["phases"] = meter.phases
-    results["process_peak_rss_gb"] = peak_rss_gb()
+    results.update(status="complete", phases=meter.phases, process_peak_rss_gb=peak_rss_gb())
     out.finish(results, metrics_of(results, methods))
     return results

@@ -100,7 +100,7 @@ def cost_series(jobs: list[dict], method: str, deployment: str) -> list[tuple[in
     """(n, FOM cost) of one controller over the jobs that ran it."""
     key = f"fom_cost_{deployment}"
     return [(job["n"], number(job[method][key])) for job in jobs
-            if method in job and number(job[method].get(key)) is not None]
+            if number(job.get(method, {}).get(key)) is not None]
 
 
 def relative_changes(series: list[tuple[int, float]]) -> list[dict]:
@@ -121,7 +121,7 @@ def converges(changes: list[dict], tol: float) -> bool | None:
 def convergence(jobs: list[dict], methods: list[str], tol: float) -> dict:
     """Per controller (and the uncontrolled FOM): successive relative changes and verdict."""
     out = {"uncontrolled": {"series": [(job["n"], number(job["uncontrolled_cost"]))
-                                       for job in jobs]}}
+                                       for job in jobs if "uncontrolled_cost" in job]}}
     for m in methods:
         for d in DEPLOYMENTS:
             series = cost_series(jobs, m, d)
@@ -140,8 +140,8 @@ def comparison(jobs: list[dict], methods: list[str], finest: int = 2) -> dict:
         return {}
     out = {}
     for d in DEPLOYMENTS:
-        both = [job for job in jobs if all(number(job[m].get(f"fom_cost_{d}")) is not None
-                                           for m in ROM_METHODS)]
+        both = [job for job in jobs if all(number(job.get(m, {}).get(f"fom_cost_{d}"))
+                                           is not None for m in ROM_METHODS)]
         rows = []
         for job in both[-finest:]:
             bt, lq = (number(job[m][f"fom_cost_{d}"]) for m in ROM_METHODS)
@@ -201,7 +201,7 @@ def cost_table(jobs: list[dict], methods: list[str]) -> list[str]:
     head.append("FOM iLQR (it)")
     body = []
     for job in jobs:
-        row = [str(job["n"]), cost_cell(number(job["uncontrolled_cost"]))]
+        row = [str(job["n"]), cost_cell(number(job.get("uncontrolled_cost")))]
         for m in methods:
             e = job.get(m, {})
             row.append(f"{cost_cell(number(e.get('rom_cost')))} ({e.get('rom_iterations', '–')})")
@@ -257,7 +257,8 @@ def report(jobs: list[dict], clock: str, min_n: int, tol: float) -> tuple[str, d
     env = [f"- n = {job['n']}: N = {job['horizon']}, dt = {job['dt']:g}, r = {job['order']}, "
            f"load average at start {job['environment']['load_average'][0]:.2f}, "
            f"{job['environment']['cpu_count']} cores, torch threads "
-           f"{job['environment']['torch_threads']}" for job in jobs]
+           f"{job['environment']['torch_threads']}, status {job.get('status', 'complete')}"
+           for job in jobs]
     lines = (["# Large-scale study: reduce-then-solve on the mesh-consistent Burgers model", ""]
              + env + ["", "## Control: FOM costs of the r-order ROM controllers", ""]
              + cost_table(jobs, methods) + ["", "## Balancing", ""]
