@@ -63,6 +63,9 @@ def test_convergence_verdict_and_comparison():
     assert report.converges(report.relative_changes([(10, 1.0), (100, 1.001), (1000, 1.5)]),
                             1e-2) is False
     assert report.converges([], 1e-2) is None
+    second = report.relative_changes([(10, 1.0 + 1e-2), (100, 1.0 + 1e-4), (1000, 1.0 + 1e-6)])
+    assert report.observed_order(second) == pytest.approx(2.0, abs=0.01)
+    assert report.observed_order(second[:1]) is None
     jobs = [{"n": n, "bt": {"fom_cost_open_loop": bt, "fom_cost_feedback": 1.0},
              "lqgbt": {"fom_cost_open_loop": lq, "fom_cost_feedback": 1.1}}
             for n, bt, lq in ((10, 1.0, 0.9), (100, 1.0, 1.2), (1000, 1.0, 1.3))]

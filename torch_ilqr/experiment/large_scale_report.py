@@ -118,6 +118,15 @@ def converges(changes: list[dict], tol: float) -> bool | None:
     return last[-1] < tol and (len(last) < 2 or last[-1] <= last[0])
 
 
+def observed_order(changes: list[dict]) -> float | None:
+    """p of the fit change ∝ n^(−p) over the successive changes (None below 2 positive
+    ones): the rate at which the FOM cost converges in n (2 for an O(h²) error, h = 1/n)."""
+    pts = [(c["to"], c["change"]) for c in changes if 0 < c["change"] < math.inf]
+    if len(pts) < 2:
+        return None
+    return -power_law_fit([n for n, _ in pts], [c for _, c in pts]).exponent
+
+
 def convergence(jobs: list[dict], methods: list[str], tol: float) -> dict:
     """Per controller (and the uncontrolled FOM): successive relative changes and verdict."""
     out = {"uncontrolled": {"series": [(job["n"], number(job["uncontrolled_cost"]))
@@ -130,6 +139,7 @@ def convergence(jobs: list[dict], methods: list[str], tol: float) -> dict:
     for entry in out.values():
         entry["changes"] = relative_changes(entry["series"])
         entry["converges"] = converges(entry["changes"], tol)
+        entry["observed_order"] = observed_order(entry["changes"])
     return out
 
 
@@ -224,14 +234,17 @@ def fit_table(fitted: dict, clock: str, min_n: int) -> list[str]:
 
 
 def convergence_lines(conv: dict, tol: float) -> list[str]:
-    head = ["FOM cost of", "relative change between successive n", "converges?"]
+    head = ["FOM cost of", "relative change between successive n", "observed order p "
+            "(change ∝ n⁻ᵖ)", "converges?"]
     body = []
     for key, entry in conv.items():
         method, _, d = key.partition("/")
         label = ("uncontrolled" if key == "uncontrolled"
                  else f"{METHOD_NAMES[method]} {DEPLOYMENTS[d]}")
         changes = ", ".join(f"{c['from']}→{c['to']}: {c['change']:.2e}" for c in entry["changes"])
-        body.append([label, changes or "–", format_value(entry["converges"])])
+        order = entry["observed_order"]
+        body.append([label, changes or "–", "–" if order is None else f"{order:.2f}",
+                     format_value(entry["converges"])])
     rule = (f"Verdict rule: the last relative change is below {tol:g} and not larger than the "
             "one before it.")
     return markdown_table(head, body) + ["", rule]
