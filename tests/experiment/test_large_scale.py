@@ -65,7 +65,10 @@ def test_convergence_verdict_and_comparison():
     assert report.converges([], 1e-2) is None
     second = report.relative_changes([(10, 1.0 + 1e-2), (100, 1.0 + 1e-4), (1000, 1.0 + 1e-6)])
     assert report.observed_order(second) == pytest.approx(2.0, abs=0.01)
-    assert report.observed_order(second[:1]) is None
+    assert report.observed_order(second[:1]) is None and report.floor(second) is None
+    floored = second + report.relative_changes([(1000, 1.0 + 1e-6), (10000, 1.0 + 1e-3)])
+    assert report.observed_order(floored) == pytest.approx(2.0, abs=0.01)
+    assert report.floor(floored) == pytest.approx(1e-3, rel=1e-2)
     jobs = [{"n": n, "bt": {"fom_cost_open_loop": bt, "fom_cost_feedback": 1.0},
              "lqgbt": {"fom_cost_open_loop": lq, "fom_cost_feedback": 1.1}}
             for n, bt, lq in ((10, 1.0, 0.9), (100, 1.0, 1.2), (1000, 1.0, 1.3))]

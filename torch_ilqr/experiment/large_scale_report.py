@@ -110,21 +110,35 @@ def relative_changes(series: list[tuple[int, float]]) -> list[dict]:
 
 
 def converges(changes: list[dict], tol: float) -> bool | None:
-    """The verdict: the last relative change below tol and not larger than the one before.
-    None with fewer than two meshes."""
+    """The verdict: the relative change between the two finest meshes is below tol (None with
+    fewer than two meshes)."""
     if not changes:
         return None
-    last = [c["change"] for c in changes[-2:]]
-    return last[-1] < tol and (len(last) < 2 or last[-1] <= last[0])
+    return changes[-1]["change"] < tol
 
 
 def observed_order(changes: list[dict]) -> float | None:
-    """p of the fit change ∝ n^(−p) over the successive changes (None below 2 positive
-    ones): the rate at which the FOM cost converges in n (2 for an O(h²) error, h = 1/n)."""
+    """p of the fit change ∝ n^(−p) over the successive changes up to the smallest one (the
+    discretization regime; later ones sit on a floor of solver tolerances and rounding): the
+    rate at which the FOM cost converges in n (2 for an O(h²) error, h = 1/n).  None below 2
+    positive changes in that range."""
     pts = [(c["to"], c["change"]) for c in changes if 0 < c["change"] < math.inf]
+    if not pts:
+        return None
+    pts = pts[:min(range(len(pts)), key=lambda i: pts[i][1]) + 1]
     if len(pts) < 2:
         return None
     return -power_law_fit([n for n, _ in pts], [c for _, c in pts]).exponent
+
+
+def floor(changes: list[dict]) -> float | None:
+    """The largest change after the smallest one (None when the changes only decrease): where
+    the costs stop converging with n."""
+    values = [c["change"] for c in changes]
+    if not values:
+        return None
+    after = values[values.index(min(values)) + 1:]
+    return max(after) if after else None
 
 
 def convergence(jobs: list[dict], methods: list[str], tol: float) -> dict:
@@ -140,6 +154,7 @@ def convergence(jobs: list[dict], methods: list[str], tol: float) -> dict:
         entry["changes"] = relative_changes(entry["series"])
         entry["converges"] = converges(entry["changes"], tol)
         entry["observed_order"] = observed_order(entry["changes"])
+        entry["floor"] = floor(entry["changes"])
     return out
 
 
@@ -235,7 +250,7 @@ def fit_table(fitted: dict, clock: str, min_n: int) -> list[str]:
 
 def convergence_lines(conv: dict, tol: float) -> list[str]:
     head = ["FOM cost of", "relative change between successive n", "observed order p "
-            "(change ∝ n⁻ᵖ)", "converges?"]
+            "(change ∝ n⁻ᵖ, up to the smallest change)", "floor after it", "converges?"]
     body = []
     for key, entry in conv.items():
         method, _, d = key.partition("/")
@@ -244,9 +259,9 @@ def convergence_lines(conv: dict, tol: float) -> list[str]:
         changes = ", ".join(f"{c['from']}→{c['to']}: {c['change']:.2e}" for c in entry["changes"])
         order = entry["observed_order"]
         body.append([label, changes or "–", "–" if order is None else f"{order:.2f}",
+                     "–" if entry["floor"] is None else f"{entry['floor']:.1e}",
                      format_value(entry["converges"])])
-    rule = (f"Verdict rule: the last relative change is below {tol:g} and not larger than the "
-            "one before it.")
+    rule = (f"Verdict rule: the relative change between the two finest meshes is below {tol:g}.")
     return markdown_table(head, body) + ["", rule]
 
 
