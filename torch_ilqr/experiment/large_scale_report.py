@@ -308,18 +308,19 @@ def plot_times(jobs: list[dict], fitted: dict, clock: str):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8.0, 5.5))
+    colors = plt.get_cmap("tab20").colors  # 13 phases: no colour twice
     for i, name in enumerate(fitted):
         pts = [(job["n"], job["phases"][name][CLOCKS[clock]]) for job in jobs
                if name in job["phases"]]
         fit = fitted[name]["tail"] or fitted[name]["all"]
         label = name if fit is None else f"{name} (p = {fit['exponent']:.2f})"
         style = "-" if not name.startswith("lqgbt/") else ":"
-        ax.loglog(*zip(*pts, strict=True), style, marker="o", ms=4, color=f"C{i % 10}",
-                  label=label)
+        ax.loglog(*zip(*pts, strict=True), style, marker="o", ms=4,
+                  color=colors[i % len(colors)], label=label)
         if fit is not None:
             xs = [fit["n_min"], fit["n_max"]]
             ax.loglog(xs, [fit["prefactor"] * x ** fit["exponent"] for x in xs], "--", lw=0.8,
-                      color=f"C{i % 10}")
+                      color=colors[i % len(colors)])
     ax.set_xlabel("n (FOM states)")
     ax.set_ylabel(f"{clock} time per phase [s]")
     ax.set_title("Large-scale study: time of each phase (dashed: power-law fit)")
