@@ -164,7 +164,8 @@ def chunked_cost(cost: ti.QuadraticCost, X: Tensor, U: Tensor, steps: int = COST
                  ) -> Tensor:
     """``cost.evaluate(X, U)`` (B,) summed over blocks of ``steps`` time steps, X (B, N+1, n),
     U (B, N, m): the sparse state weight's products then need O(steps · n) memory instead of
-    several copies of X (about 8 at nnz = 3n), which at n = 1e6, N = 500 would not fit."""
+    several copies of X (about 6 measured at nnz = 3n), which at n = 1e6, N = 500 would not
+    fit in 23 GB."""
     N = U.shape[-2]
     total = cost.terminal(X[..., N, :])
     for k in range(0, N, steps):
