@@ -47,6 +47,10 @@ def _over_time(v: Tensor) -> Tensor:
     return v if v.ndim == 1 else v.unsqueeze(-2)
 
 
+# state entries of a trajectory above which ``evaluate`` sums the running cost in time blocks
+BLOCK_ENTRIES = 2**24
+
+
 def _sparse_arg(value, name: str, size: int | None, dtype) -> SparseMatrix | None:
     """A sparse weight (scipy.sparse or SparseMatrix) as a checked SparseMatrix, else None."""
     if isinstance(value, SparseMatrix):
@@ -147,8 +151,20 @@ class QuadraticCost(nn.Module):
         return _quad(x - self.target, self.Qf)
 
     def evaluate(self, X: Tensor, U: Tensor) -> Tensor:
-        """J per member. X (B, N+1, n), U (B, N, m) -> (B,)."""
-        return self.running(X[..., :-1, :], U).sum(-1) + self.terminal(X[..., -1, :])
+        """J per member. X (B, N+1, n), U (B, N, m) -> (B,).
+
+        Large trajectories (more than BLOCK_ENTRIES state entries) are summed over blocks of
+        time steps, so the temporaries (x − x*, Q(x − x*), their product) stay O(block) and
+        are never copies of the whole X (n = 10⁶, N = 500: X alone is 4 GB).
+        """
+        N = U.shape[-2]
+        per_step = max(1, X[..., :1, :].numel())
+        steps = max(1, BLOCK_ENTRIES // per_step)
+        total = self.terminal(X[..., N, :])
+        for k in range(0, N, steps):
+            stop = min(k + steps, N)
+            total = total + self.running(X[..., k:stop, :], U[..., k:stop, :]).sum(-1)
+        return total
 
     def forward(self, X: Tensor, U: Tensor) -> Tensor:
         return self.evaluate(X, U)

@@ -123,14 +123,19 @@ def test_report_on_the_study(study, tmp_path):
     assert summary["comparison"]["open_loop"]["meshes"][-1]["n"] == 400
 
 
-def test_chunked_cost_is_the_cost():
+def test_cost_in_time_blocks_is_the_cost(monkeypatch):
     import torch_ilqr as ti
-    from torch_ilqr.experiment.large_scale import chunked_cost, max_abs
+    from torch_ilqr import cost as cost_module
+    from torch_ilqr.experiment.large_scale import max_abs
 
     p = ti.problems.burgers(n=50, horizon=7, input_matrix="galerkin", outputs=5,
                             state_cost="mass", sparse=True, input_weight=0.01)
     U = 0.1 * torch.randn(2, 7, 5, dtype=torch.float64)
     X = p.dynamics.rollout(p.x0.expand(2, -1), U)
-    for steps in (1, 3, 7, 32):
-        assert torch.allclose(chunked_cost(p.cost, X, U, steps), p.cost.evaluate(X, U))
+    whole = p.cost.evaluate(X, U)
+    ref = (p.cost.running(X[:, :-1], U).sum(-1) + p.cost.terminal(X[:, -1]))
+    torch.testing.assert_close(whole, ref, rtol=1e-14, atol=0)
+    for steps in (1, 3, 7):
+        monkeypatch.setattr(cost_module, "BLOCK_ENTRIES", steps * 2 * 50)
+        torch.testing.assert_close(p.cost.evaluate(X, U), whole, rtol=1e-13, atol=0)
     assert max_abs(X) == float(X.abs().max())

@@ -50,7 +50,6 @@ from torch_ilqr.rollout import AffinePolicy, simulate
 STATM = Path("/proc/self/statm")
 PAGE_BYTES = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 LEADING_VALUES = 10      # singular values kept in results.json
-COST_STEPS = 32          # time steps per block of the FOM cost evaluation
 
 
 # -- measuring -------------------------------------------------------------------------------
@@ -160,20 +159,6 @@ def finite(value) -> float:
     return v if math.isfinite(v) else math.inf
 
 
-def chunked_cost(cost: ti.QuadraticCost, X: Tensor, U: Tensor, steps: int = COST_STEPS
-                 ) -> Tensor:
-    """``cost.evaluate(X, U)`` (B,) summed over blocks of ``steps`` time steps, X (B, N+1, n),
-    U (B, N, m): the sparse state weight's products then need O(steps · n) memory instead of
-    several copies of X (about 6 measured at nnz = 3n), which at n = 1e6, N = 500 would not
-    fit in 23 GB."""
-    N = U.shape[-2]
-    total = cost.terminal(X[..., N, :])
-    for k in range(0, N, steps):
-        stop = min(k + steps, N)
-        total = total + cost.running(X[..., k:stop, :], U[..., k:stop, :]).sum(-1)
-    return total
-
-
 def max_abs(X: Tensor) -> float:
     """max |x| over a trajectory without a copy of X (inf when X is not finite)."""
     lo, hi = torch.aminmax(X)
@@ -182,11 +167,11 @@ def max_abs(X: Tensor) -> float:
 
 def fom_rollout(problem, policy: AffinePolicy, observe=None) -> tuple[float, float]:
     """``simulate`` the policy on the FOM from x0; (its FOM cost, max |x|), inf for a rollout
-    that blew up.  The cost is evaluated in blocks of time steps (``chunked_cost``)."""
+    that blew up (``QuadraticCost.evaluate`` sums a large trajectory in blocks of steps)."""
     roll = simulate(problem.dynamics, problem.x0, policy, observe=observe)
     if not bool(roll.finite.all()):
         return math.inf, math.inf
-    return finite(chunked_cost(problem.cost, roll.X, roll.U).reshape(-1)[0]), max_abs(roll.X)
+    return finite(problem.cost.evaluate(roll.X, roll.U).reshape(-1)[0]), max_abs(roll.X)
 
 
 def reduction_summary(proj: ti.reduction.Projection, order: int) -> dict:
