@@ -204,30 +204,126 @@ def _compress_blocks(blocks: list, rtol: float) -> np.ndarray:
     return out
 
 
-class _ShiftedSolver:
-    """Solves with ``F + p G`` or its transpose by one sparse LU per shift (complex only for a
-    complex p); the LU of the latest shift is kept, so both Gramians of a BT share it."""
+def _cyclic_diagonals(M, n: int):
+    """(sub, main, super, corner (0, n-1), corner (n-1, 0)) of M (n, n) when all its nonzeros
+    lie on the three cyclic diagonals (offset 0, +1, -1 mod n), else None."""
+    coo = scipy.sparse.coo_array(M)
+    nonzero = coo.data != 0
+    offset = (coo.col[nonzero].astype(np.int64) - coo.row[nonzero]) % n
+    if not np.isin(offset, (0, 1, n - 1)).all():
+        return None
+    csr = scipy.sparse.csr_array(M)
+    return (np.asarray(csr.diagonal(-1), np.float64), np.asarray(csr.diagonal(0), np.float64),
+            np.asarray(csr.diagonal(1), np.float64), float(csr[0, n - 1]), float(csr[n - 1, 0]))
 
-    def __init__(self, F, G):
+
+class _CyclicTridiagonalSolver:
+    """Solves with ``M = F + p G`` (or M^T) for a cyclic tridiagonal pencil in O(n k).
+
+    ``M = T + U C V^T`` with T the tridiagonal part, U = [e_0, e_{n-1}], V = [e_{n-1}, e_0]
+    and C = diag(M[0, n-1], M[n-1, 0]) (the periodic corners); T is factored by LAPACK
+    ``gttrf`` (partial pivoting) and the corners are corrected by Sherman-Morrison-Woodbury:
+    ``M^-1 r = y - Z (I + C V^T Z)^-1 C V^T y`` with ``y = T^-1 r``, ``Z = T^-1 U``, and
+    ``M^-T r`` alike with T^T, U and V swapped. ``factor`` returns False (the caller then takes
+    the sparse LU) when T is singular or the 2 x 2 capacitance matrix is ill-conditioned.
+    """
+
+    def __init__(self, F_diagonals, G_diagonals, n: int):
+        self.F, self.G, self.n = F_diagonals, G_diagonals, n
+
+    def factor(self, p: complex, dtype) -> bool:
+        coefficient = p.real if dtype == np.float64 else complex(p)
+        dl, d, du, a, b = (f + coefficient * g for f, g in zip(self.F, self.G))
+        gttrf, self.gttrs = scipy.linalg.get_lapack_funcs(
+            ("gttrf", "gttrs"), dtype=np.dtype(dtype))
+        *self.lu, info = gttrf(np.asarray(dl, dtype), np.asarray(d, dtype), np.asarray(du, dtype))
+        if info != 0:
+            return False
+        self.corners = np.array([a, b], dtype)
+        self.periodic = a != 0 or b != 0
+        self.capacitance = {}
+        if self.periodic:
+            n = self.n
+            U = np.zeros((n, 2), dtype, order="F")
+            U[0, 0] = U[n - 1, 1] = 1.0
+            for trans in ("N", "T"):
+                # M = T + U C V^T and M^T = T^T + V C U^T: solve with T (resp. T^T) for the
+                # left factor, then read off the rows picked by V^T (resp. U^T)
+                left = U if trans == "N" else U[:, ::-1].copy(order="F")
+                Z = self._tri(left, trans)
+                picked = Z[[n - 1, 0]] if trans == "N" else Z[[0, n - 1]]
+                small = np.eye(2) + self.corners[:, None] * picked
+                if not np.isfinite(small).all() or np.linalg.cond(small) > 1e8:
+                    return False
+                self.capacitance[trans] = (Z, np.linalg.inv(small))
+        return True
+
+    def _tri(self, rhs: np.ndarray, trans: str) -> np.ndarray:
+        x, info = self.gttrs(*self.lu, rhs, trans=trans)
+        if info != 0:  # only for an illegal argument
+            raise RuntimeError(f"gttrs failed with info {info}")
+        return x
+
+    def solve(self, rhs: np.ndarray, transpose: bool) -> np.ndarray:
+        trans = "T" if transpose else "N"
+        y = self._tri(np.asfortranarray(rhs), trans)
+        if self.periodic:
+            Z, inverse = self.capacitance[trans]
+            n = self.n
+            picked = y[[n - 1, 0]] if trans == "N" else y[[0, n - 1]]
+            y -= Z @ (inverse @ (self.corners[:, None] * picked))
+        return y
+
+
+class _ShiftedSolver:
+    """Solves with ``F + p G`` or its transpose (complex only for a complex p or right-hand
+    side); the factorization of the latest shift is kept, so both Gramians of a BT share it.
+
+    A cyclic tridiagonal pencil (all nonzeros of F and G on the main, first sub- and
+    superdiagonals and the corners (0, n-1), (n-1, 0), e.g. a periodic 1-D FE model) is solved
+    in O(n k) per shift by ``_CyclicTridiagonalSolver``; any other one by a sparse LU
+    (``splu``) per shift. ``fast_path=False`` forces the sparse LU.
+    """
+
+    def __init__(self, F, G, fast_path: bool = True):
         self.F, self.G = F, G
         self.shift, self.lu = None, None
+        self.cyclic = None
+        n = F.shape[0]
+        if fast_path and n >= 3:
+            diagonals = _cyclic_diagonals(F, n), _cyclic_diagonals(G, n)
+            if diagonals[0] is not None and diagonals[1] is not None:
+                self.cyclic = _CyclicTridiagonalSolver(*diagonals, n)
 
-    def _factor(self, p: complex):
-        if p != self.shift:
-            M = self.F + (p.real if p.imag == 0 else p) * self.G
-            try:
-                self.lu = scipy.sparse.linalg.splu(M.tocsc())
-            except RuntimeError as exc:
-                raise ValueError(
-                    f"A + p E is singular for the shift p = {p:.6g}: {exc}"
-                ) from exc
-            self.shift = p
+    def _factor(self, p: complex, dtype):
+        key = (p, dtype)
+        if key != self.shift:
+            self.lu = None
+            if self.cyclic is not None and self.cyclic.factor(p, dtype):
+                self.lu = self.cyclic
+            else:
+                M = self.F + (p.real if p.imag == 0 else p) * self.G
+                try:
+                    self.lu = scipy.sparse.linalg.splu(M.tocsc())
+                except RuntimeError as exc:
+                    raise ValueError(
+                        f"A + p E is singular for the shift p = {p:.6g}: {exc}"
+                    ) from exc
+            self.shift = key
         return self.lu
 
     def __call__(self, p: complex, rhs: np.ndarray, transpose: bool = False) -> np.ndarray:
-        lu = self._factor(p)
         dtype = np.complex128 if p.imag != 0 or np.iscomplexobj(rhs) else np.float64
-        return lu.solve(np.asarray(rhs, dtype=dtype), trans="T" if transpose else "N")
+        lu = self._factor(p, dtype)
+        rhs = np.asarray(rhs, dtype=dtype)
+        if isinstance(lu, _CyclicTridiagonalSolver):
+            return lu.solve(rhs, transpose)
+        return lu.solve(rhs, trans="T" if transpose else "N")
+
+    @property
+    def uses_fast_path(self) -> bool:
+        """Whether the pencil was recognized as cyclic tridiagonal."""
+        return self.cyclic is not None
 
 
 @dataclass(frozen=True)
