@@ -22,7 +22,9 @@ from torch_ilqr.reduction.large_scale import (
     low_rank_balanced_truncation,
     low_rank_lqg_balanced_truncation,
 )
+from torch_ilqr.reduction import low_rank
 from torch_ilqr.reduction.low_rank import (
+    _ShiftedSolver,
     compress_columns,
     gramian_factors_lr_adi,
     lyapunov_lr_adi,
@@ -356,3 +358,67 @@ def test_bad_solver_arguments():
 def test_zero_input_matrix_is_rejected():
     with pytest.raises(ValueError, match="no controllable and observable part"):
         low_rank_balanced_truncation(A0, np.zeros((120, 2)), C0, 2, E=E0)
+
+
+# --- the cyclic tridiagonal fast path of the shifted solves ---------------------------------
+
+
+def cyclic_pencil(n: int, seed: int, corners: bool = True):
+    """Random diagonally dominant cyclic tridiagonal (F, G) as csc arrays (the corners zero
+    when ``corners`` is False: a plain tridiagonal pencil)."""
+    rng = np.random.default_rng(seed)
+
+    def one():
+        M = scipy.sparse.diags(
+            [rng.standard_normal(n - 1), rng.uniform(4.0, 6.0, n), rng.standard_normal(n - 1)],
+            [-1, 0, 1], format="lil",
+        )
+        if corners:
+            M[0, n - 1], M[n - 1, 0] = rng.standard_normal(2)
+        return scipy.sparse.csc_array(M)
+
+    return one(), one()
+
+
+@pytest.mark.parametrize("corners", [True, False])
+@pytest.mark.parametrize("p", [-0.7 + 2.3j, -1.3 + 0j])
+@pytest.mark.parametrize("transpose", [False, True])
+def test_cyclic_fast_path_equals_splu(corners, p, transpose):
+    F, G = cyclic_pencil(60, 3, corners)
+    fast, slow = _ShiftedSolver(F, G), _ShiftedSolver(F, G, fast_path=False)
+    assert fast.uses_fast_path and not slow.uses_fast_path
+    R = np.random.default_rng(4).standard_normal((60, 7))
+    for rhs in (R, R + 1j * R[:, ::-1]):  # real and complex right-hand sides
+        X = fast(p, rhs, transpose)
+        assert rel(X, slow(p, rhs, transpose)) < 1e-12
+        M = (F + (p.real if p.imag == 0 else p) * G).toarray()
+        assert rel((M.T if transpose else M) @ X, rhs) < 1e-12
+
+
+def test_non_cyclic_pencil_takes_the_sparse_lu():
+    A, E, B, _ = random_pencil(40, 5)
+    solve = _ShiftedSolver(A, E)
+    assert not solve.uses_fast_path
+    X = solve(-1.0 + 0.5j, B)
+    assert rel((A + (-1.0 + 0.5j) * E) @ X, B) < 1e-12
+    F, G = cyclic_pencil(40, 6)
+    G = G.tolil()
+    G[0, 2] = 0.1  # one entry off the cyclic diagonals
+    assert not _ShiftedSolver(F, scipy.sparse.csc_array(G)).uses_fast_path
+
+
+def test_fast_path_bt_and_lqgbt_equal_the_splu_path(burgers_reductions, monkeypatch):
+    A, M, B, C = burgers_reductions["system"]
+    assert _ShiftedSolver(A, M).uses_fast_path
+    monkeypatch.setattr(low_rank, "_cyclic_diagonals", lambda *args: None)
+    assert not _ShiftedSolver(A, M).uses_fast_path
+    for key, reduce in (("lr_bt", low_rank_balanced_truncation),
+                        ("lr_lqg", low_rank_lqg_balanced_truncation)):
+        fast, slow = burgers_reductions[key], reduce(A, B, C, 5, E=M)
+        # the compressed ranks may differ by a column pair that sits at the 1e-8 cut-off
+        assert np.abs(np.subtract(fast.gramian_ranks, slow.gramian_ranks)).max() <= 2
+        assert list(fast.solver_info["iterations"]) == list(slow.solver_info["iterations"])
+        values = slice(fast.num_exact, fast.num_exact + 20)
+        assert rel(fast.singular_values[values], slow.singular_values[values]) < 1e-10
+        # the oblique projector V W^T (n = 300), free of the SVD's column signs
+        assert rel(fast.V @ fast.W.T, slow.V @ slow.W.T) < 1e-10
