@@ -407,17 +407,28 @@ def test_non_cyclic_pencil_takes_the_sparse_lu():
     assert not _ShiftedSolver(F, scipy.sparse.csc_array(G)).uses_fast_path
 
 
-def test_fast_path_bt_and_lqgbt_equal_the_splu_path(burgers_reductions, monkeypatch):
-    A, M, B, C = burgers_reductions["system"]
+def test_fast_path_bt_and_lqgbt_equal_the_splu_path(monkeypatch):
+    A, M, B, C = burgers(300)
     assert _ShiftedSolver(A, M).uses_fast_path
-    monkeypatch.setattr(low_rank, "_cyclic_diagonals", lambda *args: None)
-    assert not _ShiftedSolver(A, M).uses_fast_path
-    for key, reduce in (("lr_bt", low_rank_balanced_truncation),
-                        ("lr_lqg", low_rank_lqg_balanced_truncation)):
-        fast, slow = burgers_reductions[key], reduce(A, B, C, 5, E=M)
+    # ARPACK's random start vector (the marginal eigenvectors) moves the results at rounding
+    # level, enough to change an iteration count; fix it so that only the solves differ
+    eigs = scipy.sparse.linalg.eigs
+
+    def seeded_eigs(op, *args, **kwargs):
+        return eigs(op, *args, v0=np.linspace(1.0, 2.0, op.shape[0]), **kwargs)
+
+    monkeypatch.setattr(scipy.sparse.linalg, "eigs", seeded_eigs)
+    results = {}
+    for fast_path in (True, False):
+        if not fast_path:
+            monkeypatch.setattr(low_rank, "_cyclic_diagonals", lambda *args: None)
+            assert not _ShiftedSolver(A, M).uses_fast_path
+        results[fast_path] = [reduce(A, B, C, 5, E=M) for reduce in (
+            low_rank_balanced_truncation, low_rank_lqg_balanced_truncation)]
+    for fast, slow in zip(results[True], results[False]):
+        assert list(fast.solver_info["iterations"]) == list(slow.solver_info["iterations"])
         # the compressed ranks may differ by a column pair that sits at the 1e-8 cut-off
         assert np.abs(np.subtract(fast.gramian_ranks, slow.gramian_ranks)).max() <= 2
-        assert list(fast.solver_info["iterations"]) == list(slow.solver_info["iterations"])
         values = slice(fast.num_exact, fast.num_exact + 20)
         assert rel(fast.singular_values[values], slow.singular_values[values]) < 1e-10
         # the oblique projector V W^T (n = 300), free of the SVD's column signs
