@@ -251,16 +251,14 @@ class _CyclicTridiagonalSolver:
             n = self.n
             U = np.zeros((n, 2), dtype, order="F")
             U[0, 0] = U[n - 1, 1] = 1.0
-            for trans in ("N", "T"):
-                # M = T + U C V^T and M^T = T^T + V C U^T: solve with T (resp. T^T) for the
-                # left factor, then read off the rows picked by V^T (resp. U^T)
-                left = U if trans == "N" else U[:, ::-1].copy(order="F")
-                Z = self._tri(left, trans)
-                picked = Z[[n - 1, 0]] if trans == "N" else Z[[0, n - 1]]
-                small = np.eye(2) + self.corners[:, None] * picked
+            Z = self._tri(U, "N")  # T^-1 U
+            picked = Z[[n - 1, 0]]  # V^T T^-1 U; its transpose is U^T T^-T V
+            for trans, P in (("N", picked), ("T", picked.T)):
+                # M = T + U C V^T and M^T = T^T + V C U^T
+                small = np.eye(2) + self.corners[:, None] * P
                 if not np.isfinite(small).all() or np.linalg.cond(small) > 1e8:
                     return False
-                self.capacitance[trans] = (Z, np.linalg.inv(small))
+                self.capacitance[trans] = [Z if trans == "N" else None, np.linalg.inv(small)]
         return True
 
     def _tri(self, rhs: np.ndarray, trans: str) -> np.ndarray:
@@ -273,8 +271,12 @@ class _CyclicTridiagonalSolver:
         trans = "T" if transpose else "N"
         y = self._tri(np.asfortranarray(rhs), trans)
         if self.periodic:
-            Z, inverse = self.capacitance[trans]
             n = self.n
+            if self.capacitance[trans][0] is None:  # T^-T V, on the first transposed solve
+                V = np.zeros((n, 2), y.dtype, order="F")
+                V[n - 1, 0] = V[0, 1] = 1.0
+                self.capacitance[trans][0] = self._tri(V, trans)
+            Z, inverse = self.capacitance[trans]
             picked = y[[n - 1, 0]] if trans == "N" else y[[0, n - 1]]
             y -= Z @ (inverse @ (self.corners[:, None] * picked))
         return y
