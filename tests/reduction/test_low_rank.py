@@ -16,13 +16,13 @@ import scipy.sparse.linalg
 from torch_ilqr.reduction import (
     ReductionWarning,
     balanced_truncation,
+    low_rank,
     lqg_balanced_truncation,
 )
 from torch_ilqr.reduction.large_scale import (
     low_rank_balanced_truncation,
     low_rank_lqg_balanced_truncation,
 )
-from torch_ilqr.reduction import low_rank
 from torch_ilqr.reduction.low_rank import (
     _ShiftedSolver,
     compress_columns,
@@ -425,7 +425,7 @@ def test_fast_path_bt_and_lqgbt_equal_the_splu_path(monkeypatch):
             assert not _ShiftedSolver(A, M).uses_fast_path
         results[fast_path] = [reduce(A, B, C, 5, E=M) for reduce in (
             low_rank_balanced_truncation, low_rank_lqg_balanced_truncation)]
-    for fast, slow in zip(results[True], results[False]):
+    for fast, slow in zip(results[True], results[False], strict=True):
         assert list(fast.solver_info["iterations"]) == list(slow.solver_info["iterations"])
         # the compressed ranks may differ by a column pair that sits at the 1e-8 cut-off
         assert np.abs(np.subtract(fast.gramian_ranks, slow.gramian_ranks)).max() <= 2

@@ -17,9 +17,13 @@ equations)::
 * RADI (Benner, Bujanovic, Kuerschner & Saak 2018): ``V = sqrt(-2 Re s) (F - K Q^T + s G)^-1 R``,
   ``Y = I - (V^H Q)(V^H Q)^H / (2 Re s)``, ``X += V Y^-1 V^H``, ``R += sqrt(-2 Re s) G V Y^-1``,
   ``K += G V Y^-1 (V^H Q)``; the Riccati residual is ``R R^T``. The solve with the low-rank
-  update ``- K Q^T`` goes through Sherman-Morrison-Woodbury on one sparse LU of ``F + s G``.
+  update ``- K Q^T`` goes through Sherman-Morrison-Woodbury on one factorization of ``F + s G``.
   A complex shift is followed by its conjugate (two complex solves); afterwards R, K and the
   increment of X are real, and ``[Re Zc, Im Zc]`` is a real factor of it.
+
+Shifted solves (``_ShiftedSolver``): one sparse LU (``splu``) per shift, or, for a cyclic
+tridiagonal pencil (the periodic 1-D FE models), LAPACK's tridiagonal ``gttrf``/``gttrs`` with a
+Sherman-Morrison-Woodbury correction for the two corners: O(n k) per shift.
 
 Shifts. LR-ADI: "projection" shifts (default; as in M-M.E.S.S. and pyMOR): the stable Ritz values
 of the pencil projected onto the span of the latest factor block, recomputed whenever the last
@@ -238,7 +242,7 @@ class _CyclicTridiagonalSolver:
 
     def factor(self, p: complex, dtype) -> bool:
         coefficient = p.real if dtype == np.float64 else complex(p)
-        dl, d, du, a, b = (f + coefficient * g for f, g in zip(self.F, self.G))
+        dl, d, du, a, b = (f + coefficient * g for f, g in zip(self.F, self.G, strict=True))
         gttrf, self.gttrs = scipy.linalg.get_lapack_funcs(
             ("gttrf", "gttrs"), dtype=np.dtype(dtype))
         *self.lu, info = gttrf(np.asarray(dl, dtype), np.asarray(d, dtype), np.asarray(du, dtype))
@@ -445,11 +449,11 @@ def gramian_factors_lr_adi(
     """Both Gramian factors of ``E x' = A x + B u, y = C x`` by LR-ADI with shared shifts.
 
     ``A P E^T + E P A^T + B B^T = 0`` and ``A^T Q E + E^T Q A + C^T C = 0`` run in lockstep:
-    one sparse LU of ``A + p E`` per shift serves both (the second solves with its transpose),
-    which halves the factorizations, the dominant cost for large n. Projection shifts come from
-    the latest blocks of both. B (n, m), C (p, n); the other parameters as in
-    ``lyapunov_lr_adi`` (``deflation`` = (Vm, Wm) of (A, E), used for both). Each factor stops
-    at its own tolerance.
+    one factorization of ``A + p E`` per shift serves both (the second solves with its
+    transpose), which halves the factorizations, the dominant cost for large n with a sparse
+    LU. Projection shifts come from the latest blocks of both. B (n, m), C (p, n); the other
+    parameters as in ``lyapunov_lr_adi`` (``deflation`` = (Vm, Wm) of (A, E), used for both).
+    Each factor stops at its own tolerance.
 
     Returns
     -------
