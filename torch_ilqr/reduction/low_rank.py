@@ -17,9 +17,13 @@ equations)::
 * RADI (Benner, Bujanovic, Kuerschner & Saak 2018): ``V = sqrt(-2 Re s) (F - K Q^T + s G)^-1 R``,
   ``Y = I - (V^H Q)(V^H Q)^H / (2 Re s)``, ``X += V Y^-1 V^H``, ``R += sqrt(-2 Re s) G V Y^-1``,
   ``K += G V Y^-1 (V^H Q)``; the Riccati residual is ``R R^T``. The solve with the low-rank
-  update ``- K Q^T`` goes through Sherman-Morrison-Woodbury on one sparse LU of ``F + s G``.
+  update ``- K Q^T`` goes through Sherman-Morrison-Woodbury on one factorization of ``F + s G``.
   A complex shift is followed by its conjugate (two complex solves); afterwards R, K and the
   increment of X are real, and ``[Re Zc, Im Zc]`` is a real factor of it.
+
+Shifted solves (``_ShiftedSolver``): one sparse LU (``splu``) per shift, or, for a cyclic
+tridiagonal pencil (the periodic 1-D FE models), LAPACK's tridiagonal ``gttrf``/``gttrs`` with a
+Sherman-Morrison-Woodbury correction for the two corners: O(n k) per shift.
 
 Shifts. LR-ADI: "projection" shifts (default; as in M-M.E.S.S. and pyMOR): the stable Ritz values
 of the pencil projected onto the span of the latest factor block, recomputed whenever the last
@@ -176,10 +180,15 @@ _CHUNK_ROWS = 8192
 
 def _row_products(blocks: list, U: np.ndarray):
     """(rows, [block_1 ... block_b][rows] @ U) over row chunks: Z U without forming Z."""
-    n = blocks[0].shape[0]
+    n, k = blocks[0].shape[0], sum(b.shape[1] for b in blocks)
+    # gathered into one column-major buffer: ~7x faster than np.hstack of many narrow blocks
+    buffer = np.empty((min(_CHUNK_ROWS, n), k), order="F")
     for start in range(0, n, _CHUNK_ROWS):
         rows = slice(start, min(start + _CHUNK_ROWS, n))
-        Zr = np.hstack([b[rows] for b in blocks])
+        Zr, col = buffer[:rows.stop - start], 0
+        for b in blocks:
+            Zr[:, col:col + b.shape[1]] = b[rows]
+            col += b.shape[1]
         yield rows, (Zr if U is None else Zr @ U)
 
 
@@ -204,30 +213,128 @@ def _compress_blocks(blocks: list, rtol: float) -> np.ndarray:
     return out
 
 
-class _ShiftedSolver:
-    """Solves with ``F + p G`` or its transpose by one sparse LU per shift (complex only for a
-    complex p); the LU of the latest shift is kept, so both Gramians of a BT share it."""
+def _cyclic_diagonals(M, n: int):
+    """(sub, main, super, corner (0, n-1), corner (n-1, 0)) of M (n, n) when all its nonzeros
+    lie on the three cyclic diagonals (offset 0, +1, -1 mod n), else None."""
+    coo = scipy.sparse.coo_array(M)
+    nonzero = coo.data != 0
+    offset = (coo.col[nonzero].astype(np.int64) - coo.row[nonzero]) % n
+    if not np.isin(offset, (0, 1, n - 1)).all():
+        return None
+    csr = scipy.sparse.csr_array(M)
+    return (np.asarray(csr.diagonal(-1), np.float64), np.asarray(csr.diagonal(0), np.float64),
+            np.asarray(csr.diagonal(1), np.float64), float(csr[0, n - 1]), float(csr[n - 1, 0]))
 
-    def __init__(self, F, G):
+
+class _CyclicTridiagonalSolver:
+    """Solves with ``M = F + p G`` (or M^T) for a cyclic tridiagonal pencil in O(n k).
+
+    ``M = T + U C V^T`` with T the tridiagonal part, U = [e_0, e_{n-1}], V = [e_{n-1}, e_0]
+    and C = diag(M[0, n-1], M[n-1, 0]) (the periodic corners); T is factored by LAPACK
+    ``gttrf`` (partial pivoting) and the corners are corrected by Sherman-Morrison-Woodbury:
+    ``M^-1 r = y - Z (I + C V^T Z)^-1 C V^T y`` with ``y = T^-1 r``, ``Z = T^-1 U``, and
+    ``M^-T r`` alike with T^T, U and V swapped. ``factor`` returns False (the caller then takes
+    the sparse LU) when T is singular or the 2 x 2 capacitance matrix is ill-conditioned.
+    """
+
+    def __init__(self, F_diagonals, G_diagonals, n: int):
+        self.F, self.G, self.n = F_diagonals, G_diagonals, n
+
+    def factor(self, p: complex, dtype) -> bool:
+        coefficient = p.real if dtype == np.float64 else complex(p)
+        dl, d, du, a, b = (f + coefficient * g for f, g in zip(self.F, self.G, strict=True))
+        gttrf, self.gttrs = scipy.linalg.get_lapack_funcs(
+            ("gttrf", "gttrs"), dtype=np.dtype(dtype))
+        *self.lu, info = gttrf(np.asarray(dl, dtype), np.asarray(d, dtype), np.asarray(du, dtype))
+        if info != 0:
+            return False
+        self.corners = np.array([a, b], dtype)
+        self.periodic = a != 0 or b != 0
+        self.capacitance = {}
+        if self.periodic:
+            n = self.n
+            U = np.zeros((n, 2), dtype, order="F")
+            U[0, 0] = U[n - 1, 1] = 1.0
+            Z = self._tri(U, "N")  # T^-1 U
+            picked = Z[[n - 1, 0]]  # V^T T^-1 U; its transpose is U^T T^-T V
+            for trans, P in (("N", picked), ("T", picked.T)):
+                # M = T + U C V^T and M^T = T^T + V C U^T
+                small = np.eye(2) + self.corners[:, None] * P
+                if not np.isfinite(small).all() or np.linalg.cond(small) > 1e8:
+                    return False
+                self.capacitance[trans] = [Z if trans == "N" else None, np.linalg.inv(small)]
+        return True
+
+    def _tri(self, rhs: np.ndarray, trans: str) -> np.ndarray:
+        x, info = self.gttrs(*self.lu, rhs, trans=trans)
+        if info != 0:  # only for an illegal argument
+            raise RuntimeError(f"gttrs failed with info {info}")
+        return x
+
+    def solve(self, rhs: np.ndarray, transpose: bool) -> np.ndarray:
+        trans = "T" if transpose else "N"
+        y = self._tri(np.asfortranarray(rhs), trans)
+        if self.periodic:
+            n = self.n
+            if self.capacitance[trans][0] is None:  # T^-T V, on the first transposed solve
+                V = np.zeros((n, 2), y.dtype, order="F")
+                V[n - 1, 0] = V[0, 1] = 1.0
+                self.capacitance[trans][0] = self._tri(V, trans)
+            Z, inverse = self.capacitance[trans]
+            picked = y[[n - 1, 0]] if trans == "N" else y[[0, n - 1]]
+            y -= Z @ (inverse @ (self.corners[:, None] * picked))
+        return y
+
+
+class _ShiftedSolver:
+    """Solves with ``F + p G`` or its transpose (complex only for a complex p or right-hand
+    side); the factorization of the latest shift is kept, so both Gramians of a BT share it.
+
+    A cyclic tridiagonal pencil (all nonzeros of F and G on the main, first sub- and
+    superdiagonals and the corners (0, n-1), (n-1, 0), e.g. a periodic 1-D FE model) is solved
+    in O(n k) per shift by ``_CyclicTridiagonalSolver``; any other one by a sparse LU
+    (``splu``) per shift. ``fast_path=False`` forces the sparse LU.
+    """
+
+    def __init__(self, F, G, fast_path: bool = True):
         self.F, self.G = F, G
         self.shift, self.lu = None, None
+        self.cyclic = None
+        n = F.shape[0]
+        if fast_path and n >= 3:
+            diagonals = _cyclic_diagonals(F, n), _cyclic_diagonals(G, n)
+            if diagonals[0] is not None and diagonals[1] is not None:
+                self.cyclic = _CyclicTridiagonalSolver(*diagonals, n)
 
-    def _factor(self, p: complex):
-        if p != self.shift:
-            M = self.F + (p.real if p.imag == 0 else p) * self.G
-            try:
-                self.lu = scipy.sparse.linalg.splu(M.tocsc())
-            except RuntimeError as exc:
-                raise ValueError(
-                    f"A + p E is singular for the shift p = {p:.6g}: {exc}"
-                ) from exc
-            self.shift = p
+    def _factor(self, p: complex, dtype):
+        key = (p, dtype)
+        if key != self.shift:
+            self.lu = None
+            if self.cyclic is not None and self.cyclic.factor(p, dtype):
+                self.lu = self.cyclic
+            else:
+                M = self.F + (p.real if dtype == np.float64 else complex(p)) * self.G
+                try:
+                    self.lu = scipy.sparse.linalg.splu(M.tocsc())
+                except RuntimeError as exc:
+                    raise ValueError(
+                        f"A + p E is singular for the shift p = {p:.6g}: {exc}"
+                    ) from exc
+            self.shift = key
         return self.lu
 
     def __call__(self, p: complex, rhs: np.ndarray, transpose: bool = False) -> np.ndarray:
-        lu = self._factor(p)
         dtype = np.complex128 if p.imag != 0 or np.iscomplexobj(rhs) else np.float64
-        return lu.solve(np.asarray(rhs, dtype=dtype), trans="T" if transpose else "N")
+        lu = self._factor(p, dtype)
+        rhs = np.asarray(rhs, dtype=dtype)
+        if isinstance(lu, _CyclicTridiagonalSolver):
+            return lu.solve(rhs, transpose)
+        return lu.solve(rhs, trans="T" if transpose else "N")
+
+    @property
+    def uses_fast_path(self) -> bool:
+        """Whether the pencil was recognized as cyclic tridiagonal."""
+        return self.cyclic is not None
 
 
 @dataclass(frozen=True)
@@ -342,11 +449,11 @@ def gramian_factors_lr_adi(
     """Both Gramian factors of ``E x' = A x + B u, y = C x`` by LR-ADI with shared shifts.
 
     ``A P E^T + E P A^T + B B^T = 0`` and ``A^T Q E + E^T Q A + C^T C = 0`` run in lockstep:
-    one sparse LU of ``A + p E`` per shift serves both (the second solves with its transpose),
-    which halves the factorizations, the dominant cost for large n. Projection shifts come from
-    the latest blocks of both. B (n, m), C (p, n); the other parameters as in
-    ``lyapunov_lr_adi`` (``deflation`` = (Vm, Wm) of (A, E), used for both). Each factor stops
-    at its own tolerance.
+    one factorization of ``A + p E`` per shift serves both (the second solves with its
+    transpose), which halves the factorizations, the dominant cost for large n with a sparse
+    LU. Projection shifts come from the latest blocks of both. B (n, m), C (p, n); the other
+    parameters as in ``lyapunov_lr_adi`` (``deflation`` = (Vm, Wm) of (A, E), used for both).
+    Each factor stops at its own tolerance.
 
     Returns
     -------
@@ -386,7 +493,7 @@ class _AdiRun:
         return self.W if self.projector is None else self.projector.right(self.W)
 
     def step(self, solve, p: complex, tol: float) -> np.ndarray:
-        """One (double) step with shift p; returns the real block the shifts learn from."""
+        """One (double) step with shift p; returns the solve V the shifts learn from."""
         V = solve(p, self.W, self.transpose)
         if self.projector is not None:
             V = self.projector.right(V)
@@ -395,7 +502,7 @@ class _AdiRun:
         self.shifts.append(p)
         self.norms.append(_gram_norm(self.W) / self.rhs_norm)
         self.converged = self.norms[-1] <= tol
-        return _real_block(V)
+        return V
 
     def result(self, compress_tol) -> LowRankFactor:
         Z = _assemble(self.blocks, compress_tol) if self.blocks else np.zeros((self.W.shape[0], 0))
@@ -417,7 +524,7 @@ def _adi(F, G, runs, tol, max_iter, shifts, compress_tol) -> list[LowRankFactor]
     steps = 0
     while active and steps < max_iter:
         p = schedule.next()
-        schedule.observe(np.hstack([run.step(solve, p, tol) for run in active]))
+        schedule.observe([run.step(solve, p, tol) for run in active])
         active = [run for run in active if not run.converged]
         steps += 1
     for run in active:
@@ -475,13 +582,15 @@ class _ShiftSchedule:
     def next(self) -> complex:
         if not self.queue:
             if self.adaptive:
-                fresh = _ritz_shifts(self.F, self.G, self.latest)
+                latest = np.hstack([_real_block(V) for V in self.latest])
+                fresh = _ritz_shifts(self.F, self.G, latest)
                 self.batch = fresh if fresh.size else self.batch
             self.queue = list(self.batch)
         return complex(self.queue.pop(0))
 
-    def observe(self, block: np.ndarray) -> None:
-        self.latest = block
+    def observe(self, blocks: list) -> None:
+        """The latest solves V (made real and stacked only when a new batch needs them)."""
+        self.latest = blocks
 
 
 def lyapunov_residual_norm(A, E, Z, B, *, transpose: bool = False) -> float:
