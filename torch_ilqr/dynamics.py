@@ -184,13 +184,10 @@ class DiscretizedSystem(DiscreteDynamics):
         lead = torch.broadcast_shapes(x0.shape[:-1], U.shape[:-2])
         X = x0.new_empty(*lead, N + 1, n)
         X[..., 0, :] = x0
-        guess = x0.new_empty(*lead, n)
         form = self._descriptor()
         for k in range(N):
-            if k:
-                torch.sub(X[..., k, :], X[..., k - 1, :], out=guess).add_(X[..., k, :])
-            self._descriptor_step(form, X[..., k, :], U[..., k, :], guess if k else None,
-                                  out=X[..., k + 1, :])
+            self._descriptor_step(form, X[..., k, :], U[..., k, :], None,
+                                  out=X[..., k + 1, :], previous=X[..., k - 1, :] if k else None)
         return X
 
     # -- steps ---------------------------------------------------------------------------
@@ -273,7 +270,8 @@ class DiscretizedSystem(DiscreteDynamics):
         return torch.where(failed[..., None], torch.full_like(y, float("nan")), y)
 
     def _descriptor_step(self, form, x: Tensor, u: Tensor, guess: Tensor | None,
-                         out: Tensor | None = None) -> Tensor:
+                         out: Tensor | None = None,
+                         previous: Tensor | None = None) -> Tensor:
         """Backward Euler for E ẋ = A x + N(x, x) + F u: solve
         R(y) = E (y − x) − dt (A y + N(y, y) + F u) = 0 by Newton, batched, O(n) per member.
 
@@ -288,25 +286,29 @@ class DiscretizedSystem(DiscreteDynamics):
         reduce max|R| rejects it and halves its step length (doubled again, up to 1, after
         each accepted step); a member not converged after newton_max_iter iterations keeps its
         y only if max|E⁻¹R| <= 10 tol and gets NaN otherwise (that member only).  Starts from
-        ``guess`` (``rollout`` passes the linear extrapolation 2 x_k − x_{k−1}) or y = x; writes
+        ``guess``, or the linear extrapolation 2 x − ``previous`` (what ``rollout`` passes,
+        with previous = x_{k−1}), or y = x; writes
         x⁺ to ``out`` (..., n) when given.  ``nominal_A`` is not used: one banded Newton step
         costs less than one product with the dense (n, n) matrix.
         """
         n = x.shape[-1]
         lead = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        if guess is not None:
-            lead = torch.broadcast_shapes(lead, guess.shape[:-1])
+        for g in (guess, previous):
+            if g is not None:
+                lead = torch.broadcast_shapes(lead, g.shape[:-1])
         B = 1
         for s in lead:
             B *= s
         flat = (x.expand(*lead, n).reshape(B, n),
                 u.expand(*lead, u.shape[-1]).reshape(B, u.shape[-1]),
                 None if guess is None else guess.expand(*lead, n).reshape(B, n))
+        prev = None if previous is None else previous.expand(*lead, n).reshape(B, n)
         newton = form.backward_euler_newton(self.dt, B)
         dest = None
         if out is not None:
             dest = out.view(B, n) if out.is_contiguous() else out.reshape(B, n)
-        y, its = newton.solve(*flat, self.newton_tol, self.newton_max_iter, out=dest)
+        y, its = newton.solve(*flat, self.newton_tol, self.newton_max_iter, out=dest,
+                              previous=prev)
         self.implicit_steps += 1
         self.newton_iterations += its
         if out is not None:

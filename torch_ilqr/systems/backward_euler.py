@@ -60,6 +60,23 @@ def _abs_max(v: Tensor) -> Tensor:
     return torch.maximum(v.amax(-1), v.amin(-1).neg_())
 
 
+def _column_ranges(F: Tensor) -> list[tuple[int, int, int, Tensor]] | None:
+    """[(j, a, b, F[a:b, j])] with F[:, j] zero outside rows [a, b), one per nonzero column,
+    when these ranges hold at most 4 n entries in all (Galerkin inputs: each row in one or two
+    actuator intervals), so that F u costs O(n) instead of O(n m); None otherwise."""
+    n, m = F.shape
+    nz = F != 0
+    out, total = [], 0
+    for j in range(m):
+        idx = torch.nonzero(nz[:, j]).flatten()
+        if idx.numel() == 0:
+            continue
+        a, b = int(idx[0]), int(idx[-1]) + 1
+        out.append((j, a, b, F[a:b, j].contiguous()))
+        total += b - a
+    return out if total <= 4 * n else None
+
+
 class BackwardEulerNewton:
     """Newton's method for one backward-Euler step of a descriptor system, O(n) per member:
     R(y) = (E − dt A) y − dt N(y, y) − (E x + dt F u) = 0, Newton matrices
@@ -88,6 +105,7 @@ class BackwardEulerNewton:
         self._tmp = like.new_empty(2, batch, min(n, self.chunk))
         self._c0 = like.new_empty(batch, n)
         self._Ft = form.F.mT.contiguous()
+        self._F_ranges = _column_ranges(form.F)
         self._delta = like.new_empty(batch, n)
         self._work = np.empty((2, n))
 
@@ -147,22 +165,32 @@ class BackwardEulerNewton:
         torch.add(t, total, alpha=k, out=Su)
 
     def _constant(self, x: Tensor, u: Tensor) -> Tensor:
-        """c0 = E x + dt F u (batch, n), x written to pad[1] (scratch) for its neighbours."""
+        """c0 = E x + dt F u (batch, n), read from x (batch, n) directly (the two periodic
+        end rows on their own); F u over the nonzero row range of each column of F."""
         n, E = self.form.state_dim, self.form.E_diagonals
-        P, c0 = self._pad[1], self._c0
-        P[:, 1:n + 1] = x
-        self._halo(1)
-        for i in range(0, n, self.chunk):
-            j = min(i + self.chunk, n)
+        c0 = self._c0
+        for i in range(1, n - 1, self.chunk):
+            j = min(i + self.chunk, n - 1)
             c = c0[:, i:j]
-            torch.mul(E[1, i:j], P[:, i + 1:j + 1], out=c)
-            c.addcmul_(E[0, i:j], P[:, i:j]).addcmul_(E[2, i:j], P[:, i + 2:j + 2])
-        return c0.addmm_(u, self._Ft, alpha=self.dt)
+            torch.mul(E[1, i:j], x[:, i:j], out=c)
+            c.addcmul_(E[0, i:j], x[:, i - 1:j - 1]).addcmul_(E[2, i:j], x[:, i + 1:j + 1])
+        for i, lo, hi in ((0, n - 1, 1), (n - 1, n - 2, 0)):
+            c = c0[:, i]
+            torch.mul(E[1, i], x[:, i], out=c)
+            c.add_(E[0, i] * x[:, lo]).add_(E[2, i] * x[:, hi])
+        if self._F_ranges is None:
+            return c0.addmm_(u, self._Ft, alpha=self.dt)
+        for j, a, b, col in self._F_ranges:
+            c0[:, a:b].addcmul_(u[:, j:j + 1], col, value=self.dt)
+        return c0
 
     def solve(self, x: Tensor, u: Tensor, guess: Tensor | None, newton_tol: float,
-              max_iter: int, out: Tensor | None = None) -> tuple[Tensor, int]:
+              max_iter: int, out: Tensor | None = None,
+              previous: Tensor | None = None) -> tuple[Tensor, int]:
         """y (batch, n) with R(y) = 0 from x (batch, n), u (batch, m), and the iterations run;
-        y is written to ``out`` (batch, n) when given.
+        y is written to ``out`` (batch, n) when given.  Starts from ``guess``, or from the
+        linear extrapolation 2 x − ``previous`` when ``previous`` (batch, n) is given instead
+        (formed in the solver's buffer), or from x.
 
         Tolerance: tol = max(newton_tol, floor) (1 + max|x|), floor = eps dt ‖E⁻¹‖∞
         (‖A‖∞ + Σ|T + Tᵀ| max|x|), the rounding level of r = E⁻¹R (‖E⁻¹‖∞ by Varah's bound).
@@ -186,7 +214,11 @@ class BackwardEulerNewton:
         floor = eps * dt * self.mass_bound * (self.A_norm + self.stencil_norm * xmax)
         tol = torch.clamp(floor, min=newton_tol) * (1.0 + xmax)
         cur, trial = 0, 1
-        self._pad[cur][:, 1:n + 1] = x if guess is None else guess
+        start = self._pad[cur][:, 1:n + 1]
+        if guess is None and previous is not None:
+            torch.sub(x, previous, out=start).add_(x)
+        else:
+            start.copy_(x if guess is None else guess)
         self._evaluate(cur, c0)
         Rmax = _abs_max(self._R[cur])
         done = self.mass_bound * Rmax <= tol
@@ -217,6 +249,9 @@ class BackwardEulerNewton:
             fresh = fresh | new
             Y = self._pad[cur][:, 1:n + 1]
             if bool(conv.any()):
+                if bool(conv.all()) and out is not None:  # all done: y − δ straight to out
+                    torch.sub(Y, delta, out=out)
+                    return out, its
                 if bool(conv.all()):
                     Y.sub_(delta)
                 else:
