@@ -104,6 +104,7 @@ class BackwardEulerNewton:
         self._S = [like.new_empty(batch, 3, n) for _ in range(2)]
         self._tmp = like.new_empty(2, batch, min(n, self.chunk))
         self._c0 = like.new_empty(batch, n)
+        self._chunk_max = like.new_empty(2, -(-n // self.chunk), batch)
         self._Ft = form.F.mT.contiguous()
         self._F_ranges = _column_ranges(form.F)
         self._delta = like.new_empty(batch, n)
@@ -117,8 +118,9 @@ class BackwardEulerNewton:
         P, n = self._pad[which], self.form.state_dim
         P[:, 0], P[:, -1] = P[:, n], P[:, 1]
 
-    def _evaluate(self, which: int, c0: Tensor) -> None:
-        """R and S at the interior of pad[which] into R[which], S[which]."""
+    def _evaluate(self, which: int, c0: Tensor) -> Tensor:
+        """R and S at the interior of pad[which] into R[which], S[which]; returns max|R|
+        (batch,), taken chunk by chunk while R is in cache."""
         self._halo(which)
         P, R, S = self._pad[which], self._R[which], self._S[which]
         n = self.form.state_dim
@@ -127,10 +129,14 @@ class BackwardEulerNewton:
             R.copy_(CyclicTridiagonal(self.M).matvec(here))
             R.sub_(self.form.generic_stencil_form(here), alpha=self.dt).sub_(c0)
             S.copy_(self.M - self.dt * self.form.generic_stencil_jacobian(here).diagonals)
-            return
+            return _abs_max(R)
         k = self.dt * self.lam / 6.0
-        for i in range(0, n, self.chunk):
+        hi, lo = self._chunk_max
+        for c, i in enumerate(range(0, n, self.chunk)):
             j = min(i + self.chunk, n)
+            if c:  # the max of the previous chunk, still in cache
+                torch.amax(R[:, i - self.chunk:i], -1, out=hi[c - 1])
+                torch.amin(R[:, i - self.chunk:i], -1, out=lo[c - 1])
             prev, here, nxt = P[:, i:j], P[:, i + 1:j + 1], P[:, i + 2:j + 2]
             if self._scalar is not None:  # E − dt A = tridiag(ml, md, ml), constant
                 self._evaluate_scalar(prev, here, nxt, R[:, i:j], S[:, :, i:j], c0[:, i:j], k,
@@ -148,6 +154,10 @@ class BackwardEulerNewton:
             torch.add(Md, diff, alpha=-k, out=Sd)
             torch.add(Ml, total, alpha=-k, out=Sl).add_(diff, alpha=-k)
             torch.add(Mu, diff, alpha=-k, out=Su).add_(total, alpha=k)
+        last = (n - 1) // self.chunk * self.chunk
+        torch.amax(R[:, last:], -1, out=hi[-1])
+        torch.amin(R[:, last:], -1, out=lo[-1])
+        return torch.maximum(hi.amax(0), lo.amin(0).neg_())
 
     def _evaluate_scalar(self, prev, here, nxt, R, S, c0, k, width) -> None:
         """One chunk of R, S when E − dt A has constant diagonals ml, md, ml: with
@@ -219,8 +229,7 @@ class BackwardEulerNewton:
             torch.sub(x, previous, out=start).add_(x)
         else:
             start.copy_(x if guess is None else guess)
-        self._evaluate(cur, c0)
-        Rmax = _abs_max(self._R[cur])
+        Rmax = self._evaluate(cur, c0)
         done = self.mass_bound * Rmax <= tol
         alive = torch.isfinite(Rmax)
         length = torch.ones_like(Rmax)
@@ -262,8 +271,7 @@ class BackwardEulerNewton:
                 continue
             Yt = self._pad[trial][:, 1:n + 1]
             torch.addcmul(Y, length.unsqueeze(-1), delta, value=-1.0, out=Yt)
-            self._evaluate(trial, c0)
-            Rmax_t = _abs_max(self._R[trial])
+            Rmax_t = self._evaluate(trial, c0)
             better = step & (Rmax_t < Rmax)
             if bool((better == step).all()) and bool(step.all()):
                 cur, trial = trial, cur
