@@ -46,6 +46,11 @@ def test_previous_predictor_and_out_match_plain_solve():
     y, its = newton.solve(x, u, None, 1e-12, 50, out=out, previous=x_prev)
     assert y.data_ptr() == out.data_ptr() and its == its_ref
     torch.testing.assert_close(out, y_ref, rtol=0, atol=1e-14)
+    x_prev2 = x + 3e-3 * torch.randn(3, 201, generator=g, dtype=torch.float64)
+    y_ref, its_ref = newton.solve(x, u, 3 * x - 3 * x_prev + x_prev2, 1e-12, 50)
+    y, its = newton.solve(x, u, None, 1e-12, 50, out=out, previous=x_prev, previous2=x_prev2)
+    assert its == its_ref
+    torch.testing.assert_close(out, y_ref, rtol=0, atol=1e-14)
 
 
 def test_rollout_matches_stepping():
@@ -54,11 +59,13 @@ def test_rollout_matches_stepping():
     U = 0.1 * torch.randn(2, 20, 5, generator=torch.Generator().manual_seed(2),
                           dtype=torch.float64)
     X = dyn.rollout(sys_.x0.expand(2, -1), U)
-    x, prev = sys_.x0.expand(2, -1), None
+    x, prev, prev2 = sys_.x0.expand(2, -1), None, None
     for k in range(20):
-        y = dyn.step(x, U[:, k], None if prev is None else 2 * x - prev)
+        guess = (None if prev is None else 2 * x - prev if prev2 is None
+                 else 3 * x - 3 * prev + prev2)
+        y = dyn.step(x, U[:, k], guess)
         torch.testing.assert_close(X[:, k + 1], y, rtol=0, atol=1e-13)
-        x, prev = y, x
+        x, prev, prev2 = y, x, prev
 
 
 def test_non_converging_member_is_nan_alone():

@@ -196,11 +196,13 @@ class BackwardEulerNewton:
 
     def solve(self, x: Tensor, u: Tensor, guess: Tensor | None, newton_tol: float,
               max_iter: int, out: Tensor | None = None,
-              previous: Tensor | None = None) -> tuple[Tensor, int]:
+              previous: Tensor | None = None,
+              previous2: Tensor | None = None) -> tuple[Tensor, int]:
         """y (batch, n) with R(y) = 0 from x (batch, n), u (batch, m), and the iterations run;
         y is written to ``out`` (batch, n) when given.  Starts from ``guess``, or from the
-        linear extrapolation 2 x − ``previous`` when ``previous`` (batch, n) is given instead
-        (formed in the solver's buffer), or from x.
+        linear extrapolation 2 x − ``previous`` when ``previous`` (batch, n) is given instead,
+        or the quadratic one 3 x − 3 ``previous`` + ``previous2`` when both are (formed in the
+        solver's buffer), or from x.
 
         Tolerance: tol = max(newton_tol, floor) (1 + max|x|), floor = eps dt ‖E⁻¹‖∞
         (‖A‖∞ + Σ|T + Tᵀ| max|x|), the rounding level of r = E⁻¹R (‖E⁻¹‖∞ by Varah's bound).
@@ -225,7 +227,9 @@ class BackwardEulerNewton:
         tol = torch.clamp(floor, min=newton_tol) * (1.0 + xmax)
         cur, trial = 0, 1
         start = self._pad[cur][:, 1:n + 1]
-        if guess is None and previous is not None:
+        if guess is None and previous is not None and previous2 is not None:
+            torch.sub(x, previous, out=start).mul_(3.0).add_(previous2)
+        elif guess is None and previous is not None:
             torch.sub(x, previous, out=start).add_(x)
         else:
             start.copy_(x if guess is None else guess)
