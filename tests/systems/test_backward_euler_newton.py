@@ -43,12 +43,12 @@ def test_previous_predictor_and_out_match_plain_solve():
     u = 0.1 * torch.randn(3, 5, generator=g, dtype=torch.float64)
     y_ref, its_ref = newton.solve(x, u, 2 * x - x_prev, 1e-12, 50)
     out = torch.empty(3, 201, dtype=torch.float64)
-    y, its = newton.solve(x, u, None, 1e-12, 50, out=out, previous=x_prev)
+    y, its = newton.solve(x, u, None, 1e-12, 50, out=out, previous=(x_prev,))
     assert y.data_ptr() == out.data_ptr() and its == its_ref
     torch.testing.assert_close(out, y_ref, rtol=0, atol=1e-14)
     x_prev2 = x + 3e-3 * torch.randn(3, 201, generator=g, dtype=torch.float64)
     y_ref, its_ref = newton.solve(x, u, 3 * x - 3 * x_prev + x_prev2, 1e-12, 50)
-    y, its = newton.solve(x, u, None, 1e-12, 50, out=out, previous=x_prev, previous2=x_prev2)
+    y, its = newton.solve(x, u, None, 1e-12, 50, out=out, previous=(x_prev, x_prev2))
     assert its == its_ref
     torch.testing.assert_close(out, y_ref, rtol=0, atol=1e-14)
 
@@ -59,13 +59,15 @@ def test_rollout_matches_stepping():
     U = 0.1 * torch.randn(2, 20, 5, generator=torch.Generator().manual_seed(2),
                           dtype=torch.float64)
     X = dyn.rollout(sys_.x0.expand(2, -1), U)
-    x, prev, prev2 = sys_.x0.expand(2, -1), None, None
+    hist = [sys_.x0.expand(2, -1)]
     for k in range(20):
-        guess = (None if prev is None else 2 * x - prev if prev2 is None
-                 else 3 * x - 3 * prev + prev2)
+        x = hist[-1]
+        guess = (None if k == 0 else 2 * x - hist[-2] if k == 1
+                 else 3 * x - 3 * hist[-2] + hist[-3] if k == 2
+                 else 4 * x - 6 * hist[-2] + 4 * hist[-3] - hist[-4])
         y = dyn.step(x, U[:, k], guess)
         torch.testing.assert_close(X[:, k + 1], y, rtol=0, atol=1e-13)
-        x, prev, prev2 = y, x, prev
+        hist.append(y)
 
 
 def test_non_converging_member_is_nan_alone():
@@ -74,7 +76,7 @@ def test_non_converging_member_is_nan_alone():
     x[1] *= 1e6  # far outside Newton's reach in ten iterations
     u = torch.zeros(2, 5, dtype=torch.float64)
     out = torch.empty(2, 101, dtype=torch.float64)
-    y, _ = newton.solve(x, u, None, 1e-12, 10, out=out, previous=x)
+    y, _ = newton.solve(x, u, None, 1e-12, 10, out=out, previous=(x,))
     assert bool(torch.isfinite(y[0]).all()) and bool(torch.isnan(y[1]).all())
     ref, _ = form.backward_euler_newton(0.01, 1).solve(x[:1], u[:1], None, 1e-12, 50)
     torch.testing.assert_close(y[0], ref[0], rtol=0, atol=1e-10)

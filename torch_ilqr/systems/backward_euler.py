@@ -60,6 +60,10 @@ def _abs_max(v: Tensor) -> Tensor:
     return torch.maximum(v.amax(-1), v.amin(-1).neg_())
 
 
+# polynomial extrapolation from x_k, x_{k-1}, ..., x_{k-d} to x_{k+1}, by degree d
+_EXTRAPOLATION = {1: (2.0, -1.0), 2: (3.0, -3.0, 1.0), 3: (4.0, -6.0, 4.0, -1.0)}
+
+
 def _column_ranges(F: Tensor) -> list[tuple[int, int, int, Tensor]] | None:
     """[(j, a, b, F[a:b, j])] with F[:, j] zero outside rows [a, b), one per nonzero column,
     when these ranges hold at most 4 n entries in all (Galerkin inputs: each row in one or two
@@ -196,13 +200,12 @@ class BackwardEulerNewton:
 
     def solve(self, x: Tensor, u: Tensor, guess: Tensor | None, newton_tol: float,
               max_iter: int, out: Tensor | None = None,
-              previous: Tensor | None = None,
-              previous2: Tensor | None = None) -> tuple[Tensor, int]:
+              previous: tuple[Tensor, ...] = ()) -> tuple[Tensor, int]:
         """y (batch, n) with R(y) = 0 from x (batch, n), u (batch, m), and the iterations run;
-        y is written to ``out`` (batch, n) when given.  Starts from ``guess``, or from the
-        linear extrapolation 2 x − ``previous`` when ``previous`` (batch, n) is given instead,
-        or the quadratic one 3 x − 3 ``previous`` + ``previous2`` when both are (formed in the
-        solver's buffer), or from x.
+        y is written to ``out`` (batch, n) when given.  Starts from ``guess``, or, without
+        one, from the polynomial extrapolation through x and ``previous`` (the 1–3 states
+        before x, newest first, (batch, n) each; formed in the solver's buffer): 2 x − p1,
+        3 x − 3 p1 + p2 or 4 x − 6 p1 + 4 p2 − p3; or from x.
 
         Tolerance: tol = max(newton_tol, floor) (1 + max|x|), floor = eps dt ‖E⁻¹‖∞
         (‖A‖∞ + Σ|T + Tᵀ| max|x|), the rounding level of r = E⁻¹R (‖E⁻¹‖∞ by Varah's bound).
@@ -227,10 +230,11 @@ class BackwardEulerNewton:
         tol = torch.clamp(floor, min=newton_tol) * (1.0 + xmax)
         cur, trial = 0, 1
         start = self._pad[cur][:, 1:n + 1]
-        if guess is None and previous is not None and previous2 is not None:
-            torch.sub(x, previous, out=start).mul_(3.0).add_(previous2)
-        elif guess is None and previous is not None:
-            torch.sub(x, previous, out=start).add_(x)
+        if guess is None and previous:
+            coefficients = _EXTRAPOLATION[len(previous)]
+            torch.mul(x, coefficients[0], out=start)
+            for c, p in zip(coefficients[1:], previous):
+                start.add_(p, alpha=c)
         else:
             start.copy_(x if guess is None else guess)
         Rmax = self._evaluate(cur, c0)
