@@ -60,6 +60,27 @@ def _abs_max(v: Tensor) -> Tensor:
     return torch.maximum(v.amax(-1), v.amin(-1).neg_())
 
 
+# polynomial extrapolation from x_k, x_{k-1}, ..., x_{k-d} to x_{k+1}, by degree d
+_EXTRAPOLATION = {1: (2.0, -1.0), 2: (3.0, -3.0, 1.0), 3: (4.0, -6.0, 4.0, -1.0)}
+
+
+def _column_ranges(F: Tensor) -> list[tuple[int, int, int, Tensor]] | None:
+    """[(j, a, b, F[a:b, j])] with F[:, j] zero outside rows [a, b), one per nonzero column,
+    when these ranges hold at most 4 n entries in all (Galerkin inputs: each row in one or two
+    actuator intervals), so that F u costs O(n) instead of O(n m); None otherwise."""
+    n, m = F.shape
+    nz = F != 0
+    out, total = [], 0
+    for j in range(m):
+        idx = torch.nonzero(nz[:, j]).flatten()
+        if idx.numel() == 0:
+            continue
+        a, b = int(idx[0]), int(idx[-1]) + 1
+        out.append((j, a, b, F[a:b, j].contiguous()))
+        total += b - a
+    return out if total <= 4 * n else None
+
+
 class BackwardEulerNewton:
     """Newton's method for one backward-Euler step of a descriptor system, O(n) per member:
     R(y) = (E − dt A) y − dt N(y, y) − (E x + dt F u) = 0, Newton matrices
@@ -87,7 +108,9 @@ class BackwardEulerNewton:
         self._S = [like.new_empty(batch, 3, n) for _ in range(2)]
         self._tmp = like.new_empty(2, batch, min(n, self.chunk))
         self._c0 = like.new_empty(batch, n)
+        self._chunk_max = like.new_empty(2, -(-n // self.chunk), batch)
         self._Ft = form.F.mT.contiguous()
+        self._F_ranges = _column_ranges(form.F)
         self._delta = like.new_empty(batch, n)
         self._work = np.empty((2, n))
 
@@ -99,8 +122,9 @@ class BackwardEulerNewton:
         P, n = self._pad[which], self.form.state_dim
         P[:, 0], P[:, -1] = P[:, n], P[:, 1]
 
-    def _evaluate(self, which: int, c0: Tensor) -> None:
-        """R and S at the interior of pad[which] into R[which], S[which]."""
+    def _evaluate(self, which: int, c0: Tensor) -> Tensor:
+        """R and S at the interior of pad[which] into R[which], S[which]; returns max|R|
+        (batch,), taken chunk by chunk while R is in cache."""
         self._halo(which)
         P, R, S = self._pad[which], self._R[which], self._S[which]
         n = self.form.state_dim
@@ -109,10 +133,14 @@ class BackwardEulerNewton:
             R.copy_(CyclicTridiagonal(self.M).matvec(here))
             R.sub_(self.form.generic_stencil_form(here), alpha=self.dt).sub_(c0)
             S.copy_(self.M - self.dt * self.form.generic_stencil_jacobian(here).diagonals)
-            return
+            return _abs_max(R)
         k = self.dt * self.lam / 6.0
-        for i in range(0, n, self.chunk):
+        hi, lo = self._chunk_max
+        for c, i in enumerate(range(0, n, self.chunk)):
             j = min(i + self.chunk, n)
+            if c:  # the max of the previous chunk, still in cache
+                torch.amax(R[:, i - self.chunk:i], -1, out=hi[c - 1])
+                torch.amin(R[:, i - self.chunk:i], -1, out=lo[c - 1])
             prev, here, nxt = P[:, i:j], P[:, i + 1:j + 1], P[:, i + 2:j + 2]
             if self._scalar is not None:  # E − dt A = tridiag(ml, md, ml), constant
                 self._evaluate_scalar(prev, here, nxt, R[:, i:j], S[:, :, i:j], c0[:, i:j], k,
@@ -130,6 +158,10 @@ class BackwardEulerNewton:
             torch.add(Md, diff, alpha=-k, out=Sd)
             torch.add(Ml, total, alpha=-k, out=Sl).add_(diff, alpha=-k)
             torch.add(Mu, diff, alpha=-k, out=Su).add_(total, alpha=k)
+        last = (n - 1) // self.chunk * self.chunk
+        torch.amax(R[:, last:], -1, out=hi[-1])
+        torch.amin(R[:, last:], -1, out=lo[-1])
+        return torch.maximum(hi.amax(0), lo.amin(0).neg_())
 
     def _evaluate_scalar(self, prev, here, nxt, R, S, c0, k, width) -> None:
         """One chunk of R, S when E − dt A has constant diagonals ml, md, ml: with
@@ -147,22 +179,33 @@ class BackwardEulerNewton:
         torch.add(t, total, alpha=k, out=Su)
 
     def _constant(self, x: Tensor, u: Tensor) -> Tensor:
-        """c0 = E x + dt F u (batch, n), x written to pad[1] (scratch) for its neighbours."""
+        """c0 = E x + dt F u (batch, n), read from x (batch, n) directly (the two periodic
+        end rows on their own); F u over the nonzero row range of each column of F."""
         n, E = self.form.state_dim, self.form.E_diagonals
-        P, c0 = self._pad[1], self._c0
-        P[:, 1:n + 1] = x
-        self._halo(1)
-        for i in range(0, n, self.chunk):
-            j = min(i + self.chunk, n)
+        c0 = self._c0
+        for i in range(1, n - 1, self.chunk):
+            j = min(i + self.chunk, n - 1)
             c = c0[:, i:j]
-            torch.mul(E[1, i:j], P[:, i + 1:j + 1], out=c)
-            c.addcmul_(E[0, i:j], P[:, i:j]).addcmul_(E[2, i:j], P[:, i + 2:j + 2])
-        return c0.addmm_(u, self._Ft, alpha=self.dt)
+            torch.mul(E[1, i:j], x[:, i:j], out=c)
+            c.addcmul_(E[0, i:j], x[:, i - 1:j - 1]).addcmul_(E[2, i:j], x[:, i + 1:j + 1])
+        for i, lo, hi in ((0, n - 1, 1), (n - 1, n - 2, 0)):
+            c = c0[:, i]
+            torch.mul(E[1, i], x[:, i], out=c)
+            c.add_(E[0, i] * x[:, lo]).add_(E[2, i] * x[:, hi])
+        if self._F_ranges is None:
+            return c0.addmm_(u, self._Ft, alpha=self.dt)
+        for j, a, b, col in self._F_ranges:
+            c0[:, a:b].addcmul_(u[:, j:j + 1], col, value=self.dt)
+        return c0
 
     def solve(self, x: Tensor, u: Tensor, guess: Tensor | None, newton_tol: float,
-              max_iter: int, out: Tensor | None = None) -> tuple[Tensor, int]:
+              max_iter: int, out: Tensor | None = None,
+              previous: tuple[Tensor, ...] = ()) -> tuple[Tensor, int]:
         """y (batch, n) with R(y) = 0 from x (batch, n), u (batch, m), and the iterations run;
-        y is written to ``out`` (batch, n) when given.
+        y is written to ``out`` (batch, n) when given.  Starts from ``guess``, or, without
+        one, from the polynomial extrapolation through x and ``previous`` (the 1–3 states
+        before x, newest first, (batch, n) each; formed in the solver's buffer): 2 x − p1,
+        3 x − 3 p1 + p2 or 4 x − 6 p1 + 4 p2 − p3; or from x.
 
         Tolerance: tol = max(newton_tol, floor) (1 + max|x|), floor = eps dt ‖E⁻¹‖∞
         (‖A‖∞ + Σ|T + Tᵀ| max|x|), the rounding level of r = E⁻¹R (‖E⁻¹‖∞ by Varah's bound).
@@ -186,9 +229,15 @@ class BackwardEulerNewton:
         floor = eps * dt * self.mass_bound * (self.A_norm + self.stencil_norm * xmax)
         tol = torch.clamp(floor, min=newton_tol) * (1.0 + xmax)
         cur, trial = 0, 1
-        self._pad[cur][:, 1:n + 1] = x if guess is None else guess
-        self._evaluate(cur, c0)
-        Rmax = _abs_max(self._R[cur])
+        start = self._pad[cur][:, 1:n + 1]
+        if guess is None and previous:
+            coefficients = _EXTRAPOLATION[len(previous)]
+            torch.mul(x, coefficients[0], out=start)
+            for c, p in zip(coefficients[1:], previous):
+                start.add_(p, alpha=c)
+        else:
+            start.copy_(x if guess is None else guess)
+        Rmax = self._evaluate(cur, c0)
         done = self.mass_bound * Rmax <= tol
         alive = torch.isfinite(Rmax)
         length = torch.ones_like(Rmax)
@@ -217,6 +266,9 @@ class BackwardEulerNewton:
             fresh = fresh | new
             Y = self._pad[cur][:, 1:n + 1]
             if bool(conv.any()):
+                if bool(conv.all()) and out is not None:  # all done: y − δ straight to out
+                    torch.sub(Y, delta, out=out)
+                    return out, its
                 if bool(conv.all()):
                     Y.sub_(delta)
                 else:
@@ -227,8 +279,7 @@ class BackwardEulerNewton:
                 continue
             Yt = self._pad[trial][:, 1:n + 1]
             torch.addcmul(Y, length.unsqueeze(-1), delta, value=-1.0, out=Yt)
-            self._evaluate(trial, c0)
-            Rmax_t = _abs_max(self._R[trial])
+            Rmax_t = self._evaluate(trial, c0)
             better = step & (Rmax_t < Rmax)
             if bool((better == step).all()) and bool(step.all()):
                 cur, trial = trial, cur
