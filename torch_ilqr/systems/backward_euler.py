@@ -233,7 +233,7 @@ class BackwardEulerNewton:
         if guess is None and previous:
             coefficients = _EXTRAPOLATION[len(previous)]
             torch.mul(x, coefficients[0], out=start)
-            for c, p in zip(coefficients[1:], previous):
+            for c, p in zip(coefficients[1:], previous, strict=True):
                 start.add_(p, alpha=c)
         else:
             start.copy_(x if guess is None else guess)
