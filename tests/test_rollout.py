@@ -114,3 +114,20 @@ def test_simulate_rejects_bad_inputs():
         simulate(dyn, torch.zeros(3, 2), policy, noise=torch.zeros(2, 4, 1))
     with pytest.raises(ValueError, match="m = 2 controls"):
         simulate(dyn, x0, AffinePolicy(torch.zeros(4, 2)))
+
+
+def test_simulate_of_a_descriptor_model_matches_its_rollout():
+    """simulate passes the earlier states to an implicit descriptor step (its Newton start);
+    an open-loop simulate equals the rollout to the Newton tolerance."""
+    p = ti.problems.burgers(n=300, m=3, horizon=30, input_matrix="galerkin", sparse=True)
+    assert p.dynamics.accepts_history
+    U = 0.1 * torch.ones(30, 3)
+    X = p.dynamics.rollout(p.x0, U)
+    roll = ti.simulate(p.dynamics, p.x0, ti.AffinePolicy(U))
+    torch.testing.assert_close(roll.X[0], X, rtol=0, atol=1e-9)
+    plain = [p.x0]
+    for k in range(30):
+        plain.append(p.dynamics.step(plain[-1], U[k]))
+    torch.testing.assert_close(roll.X[0], torch.stack(plain), rtol=0, atol=1e-9)
+    dense = ti.problems.burgers(n=300, m=3, horizon=30, input_matrix="galerkin", sparse=False)
+    assert not dense.dynamics.accepts_history

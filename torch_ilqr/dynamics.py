@@ -193,9 +193,20 @@ class DiscretizedSystem(DiscreteDynamics):
         return X
 
     # -- steps ---------------------------------------------------------------------------
+    @property
+    def accepts_history(self) -> bool:
+        """True when ``step`` uses ``previous`` (backward Euler of a descriptor system: its
+        Newton solve starts from the extrapolation through x and the earlier states)."""
+        return self.method == "backward_euler" and self._descriptor() is not None
+
     def step(self, x: Tensor, u: Tensor, guess: Tensor | None = None,
-             nominal_A: Tensor | None = None) -> Tensor:
+             nominal_A: Tensor | None = None, previous: tuple[Tensor, ...] = ()) -> Tensor:
+        """x_next (..., n).  ``previous``: up to three earlier states, newest first, used by
+        ``accepts_history`` dynamics for the Newton start (ignored otherwise)."""
         f, dt = self.system, self.dt
+        if previous and guess is None and self.accepts_history:
+            return self._descriptor_step(self._descriptor(), x, u, None,
+                                         previous=tuple(previous[:3]))
         if self.method == "euler":
             return x + dt * f(x, u)
         if self.method == "rk4":

@@ -157,11 +157,15 @@ def simulate(dynamics: DiscreteDynamics, x0, policy: AffinePolicy, *,
     U = x0.new_empty(Bt, N, m)
     x = x0
     X[:, 0] = x
+    history = getattr(dynamics, "accepts_history", False)  # implicit steps start better
     for k in range(N):
         u = policy.control(k, None if policy.is_open_loop else observe(x)).expand(Bt, m)
         if noise is not None:
             u = u + noise[:, k]
-        x = dynamics.step(x, u)
+        if history:
+            x = dynamics.step(x, u, previous=tuple(X[:, k - j] for j in range(1, min(k, 3) + 1)))
+        else:
+            x = dynamics.step(x, u)
         U[:, k] = u
         X[:, k + 1] = x
     return Rollout.of(X, U, cost)
