@@ -12,14 +12,12 @@ import scipy.sparse.linalg
 import torch
 from torch import Tensor, nn
 
+from torch_ilqr._validation import to_numpy
+
 # below this size a sparse weight's definiteness is checked by a dense eigendecomposition
 DENSE_CHECK_MAX = 2000
 # largest temporary of SparseMatrix.matvec, in entries (2**24 float64 = 128 MiB)
 CHUNK_ENTRIES = 2**24
-
-
-def _numpy(t: Tensor) -> np.ndarray:
-    return t.detach().cpu().numpy()
 
 
 class SparseMatrix(nn.Module):
@@ -60,7 +58,7 @@ class SparseMatrix(nn.Module):
 
     def to_scipy(self) -> scipy.sparse.csr_matrix:
         return scipy.sparse.csr_matrix(
-            (_numpy(self.values), (_numpy(self.rows), _numpy(self.cols))), self.shape)
+            (to_numpy(self.values), (to_numpy(self.rows), to_numpy(self.cols))), self.shape)
 
     def extra_repr(self) -> str:
         return f"shape={self.shape}, nnz={self.values.numel()}"

@@ -142,3 +142,19 @@ def batch_inputs(x0, n: int, *, U0=None, m: int | None = None, N: int | None = N
     if noise is not None:
         noise = noise.reshape(-1, N, m).expand(B, N, m)
     return Batch(x0, U0, noise, B, unbatched)
+
+
+def check_input(t: Tensor, name: str, dim: int, like: Tensor) -> None:
+    """A model's input: shape (..., dim), and the dtype and device of the model's ``like``."""
+    if t.ndim < 1 or t.shape[-1] != dim:
+        raise ValueError(f"{name} must have shape (..., {dim}), got {tuple(t.shape)}")
+    if t.dtype != like.dtype or t.device != like.device:
+        raise ValueError(
+            f"{name} is {t.dtype} on {t.device} but the system is {like.dtype} on "
+            f"{like.device}; convert {name} or call system.to(...)"
+        )
+
+
+def to_numpy(t: Tensor):
+    """A tensor's values as a NumPy array (detached, on the CPU)."""
+    return t.detach().cpu().numpy()

@@ -15,6 +15,8 @@ import scipy.sparse
 import torch
 from torch import Tensor
 
+from torch_ilqr._validation import to_numpy
+
 LOWER, DIAG, UPPER = 0, 1, 2
 
 
@@ -23,10 +25,6 @@ def _neighbour_views(x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     xp = torch.cat([x[..., -1:], x, x[..., :1]], dim=-1)
     n = x.shape[-1]
     return xp[..., :n], x, xp[..., 2:]
-
-
-def _to_numpy(t: Tensor) -> np.ndarray:
-    return t.detach().cpu().numpy()
 
 
 def _corner_split(diagonals: np.ndarray):
@@ -137,7 +135,7 @@ class CyclicTridiagonal:
             raise ValueError(f"to_scipy needs one matrix, got batch shape "
                              f"{tuple(self.batch_shape)}")
         n = self.n
-        lo, d, up = _to_numpy(self.diagonals)
+        lo, d, up = to_numpy(self.diagonals)
         i = np.arange(n)
         rows = np.concatenate([i, i, i])
         cols = np.concatenate([(i - 1) % n, i, (i + 1) % n])
@@ -151,8 +149,8 @@ class CyclicTridiagonal:
         if rhs.shape[-2] != n or not (shared or tuple(rhs.shape[:-2]) == batch):
             raise ValueError(f"rhs must have shape (*{batch}, {n}, k) or ({n}, k), got "
                              f"{tuple(rhs.shape)}")
-        D = _to_numpy(self.diagonals).reshape(-1, 3, n)
-        R = _to_numpy(rhs).reshape(-1, n, rhs.shape[-1])
+        D = to_numpy(self.diagonals).reshape(-1, 3, n)
+        R = to_numpy(rhs).reshape(-1, n, rhs.shape[-1])
         out = np.empty((D.shape[0], n, rhs.shape[-1]), dtype=R.dtype)
         for b in range(D.shape[0]):
             out[b] = _solve_one(D[b], R[0 if shared else b])

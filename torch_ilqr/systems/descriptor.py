@@ -33,14 +33,13 @@ import torch
 from torch import Tensor
 
 from torch_ilqr._sparse import SparseMatrix
-from torch_ilqr._validation import as_tensor, check_finite, check_shape
+from torch_ilqr._validation import as_tensor, check_finite, check_input, check_shape, to_numpy
 from torch_ilqr.systems.backward_euler import BackwardEulerLinearization, BackwardEulerNewton
 from torch_ilqr.systems.base import ControlSystem
 from torch_ilqr.systems.cyclic import (
     CyclicFactor,
     CyclicTridiagonal,
     _neighbour_views,
-    _to_numpy,
 )
 
 __all__ = ["BackwardEulerLinearization", "BackwardEulerNewton", "CyclicFactor",
@@ -139,12 +138,7 @@ class DescriptorQuadraticSystem(ControlSystem):
 
     # -- evaluation ----------------------------------------------------------------------
     def check_input(self, t: Tensor, name: str, dim: int) -> None:
-        if t.ndim < 1 or t.shape[-1] != dim:
-            raise ValueError(f"{name} must have shape (..., {dim}), got {tuple(t.shape)}")
-        if t.dtype != self.F.dtype or t.device != self.F.device:
-            raise ValueError(
-                f"{name} is {t.dtype} on {t.device} but the system is {self.F.dtype} on "
-                f"{self.F.device}; convert {name} or call system.to(...)")
+        check_input(t, name, dim, self.F)
 
     def convection_scale(self) -> float | None:
         """λ when the stencil's bilinear form is λ times the Burgers one, else None.
@@ -220,7 +214,7 @@ class DescriptorQuadraticSystem(ControlSystem):
     def apply_mass_inverse(self, v: Tensor) -> Tensor:
         """E⁻¹ v (..., n) for v (..., n): one cyclic tridiagonal solve with all samples as
         right-hand sides, E factored once and cached.  O(n) per sample."""
-        flat = _to_numpy(v.reshape(-1, self.state_dim)).T  # (n, batch)
+        flat = to_numpy(v.reshape(-1, self.state_dim)).T  # (n, batch)
         out = self._mass().solve(np.asarray(flat, dtype=np.float64))
         return torch.from_numpy(np.ascontiguousarray(out.T)).to(v).reshape(v.shape)
 
@@ -231,7 +225,7 @@ class DescriptorQuadraticSystem(ControlSystem):
     def _mass(self) -> CyclicFactor:
         key = (self.E_diagonals.data_ptr(), self.E_diagonals._version, self.E_diagonals.dtype)
         if self._mass_factor is None or self._mass_factor[1] != key:
-            self._mass_factor = (CyclicFactor(_to_numpy(self.E_diagonals.double())), key)
+            self._mass_factor = (CyclicFactor(to_numpy(self.E_diagonals.double())), key)
         return self._mass_factor[0]
 
     def forward(self, x: Tensor, u: Tensor) -> Tensor:

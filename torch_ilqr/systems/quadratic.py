@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from torch_ilqr._validation import as_tensor, check_finite, check_shape
+from torch_ilqr._validation import as_tensor, check_finite, check_input, check_shape
 from torch_ilqr.systems.base import ControlSystem
 
 
@@ -261,13 +261,7 @@ class QuadraticSystem(ControlSystem):
         self.G = as_quadratic_term(G, n, dtype=A.dtype, device=A.device)
 
     def _check_input(self, t: Tensor, name: str, dim: int) -> None:
-        if t.ndim < 1 or t.shape[-1] != dim:
-            raise ValueError(f"{name} must have shape (..., {dim}), got {tuple(t.shape)}")
-        if t.dtype != self.A.dtype or t.device != self.A.device:
-            raise ValueError(
-                f"{name} is {t.dtype} on {t.device} but the system is {self.A.dtype} on "
-                f"{self.A.device}; convert {name} or call system.to(...)"
-            )
+        check_input(t, name, dim, self.A)
 
     def forward(self, x: Tensor, u: Tensor) -> Tensor:
         """xdot (..., n) from x (..., n), u (..., m); leading dims broadcast."""
