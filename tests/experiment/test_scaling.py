@@ -194,3 +194,12 @@ def test_a_path_over_its_memory_cap_is_out_of_memory(tmp_path):
     rec = json.loads((tmp_path / "results.json").read_text())["paths"]["fom"]
     assert rec["status"] == "out_of_memory" and rec["memory_limit_gb"] == 1.5
     assert any(m in rec["error"] for m in runner.OOM_MESSAGES) and rec["peak_rss_gb"] < 1.5
+
+
+def test_solve_for_a_near_flat_fit_is_infinite_not_an_overflow():
+    flat = fitting.power_law_fit([10, 20, 40], [1.0, 1.0001, 1.0002])
+    assert flat.solve_for(600.0) == math.inf
+    steep = fitting.power_law_fit([10, 20, 40], [1.0, 4.0, 16.0])
+    assert steep.solve_for(16.0) == pytest.approx(40.0)
+    falling = fitting.power_law_fit([10, 20], [2.0, 1.0])
+    assert falling.solve_for(600.0) == math.inf

@@ -29,8 +29,14 @@ class PowerFit:
         return self.prefactor * np.asarray(x, dtype=float) ** self.exponent
 
     def solve_for(self, t: float) -> float:
-        """The x at which the fitted time is t."""
-        return (t / self.prefactor) ** (1.0 / self.exponent)
+        """The x at which the fitted time is t; inf when the fit never reaches t (exponent
+        <= 0 with t above the prefactor, or an x beyond float range: a near-flat fit of
+        seconds-long timings)."""
+        ratio = t / self.prefactor
+        if self.exponent <= 0:
+            return math.inf if ratio > 1 else 0.0
+        log_x = math.log(ratio) / self.exponent
+        return math.exp(log_x) if log_x < 700 else math.inf
 
     def describe(self) -> str:
         se = "" if self.exponent_se is None else f" ± {self.exponent_se:.2f}"
