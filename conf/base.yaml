@@ -10,6 +10,7 @@ defaults:
 seed: 0
 dtype: float64
 threads: 0
+resume: false   # true: skip every job whose results.json says it finished
 
 hydra:
   run:
@@ -17,3 +18,7 @@ hydra:
   sweep:
     dir: multirun/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.override_dirname}
+  job:
+    config:
+      override_dirname:
+        exclude_keys: [resume]   # a resumed sweep finds its jobs' folders

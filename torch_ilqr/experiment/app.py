@@ -6,6 +6,7 @@ its script in ``experiments/`` is a ``@hydra.main`` function that calls ``run_jo
 
 from __future__ import annotations
 
+import json
 import logging
 import random
 import traceback
@@ -38,11 +39,26 @@ def setup(cfg: DictConfig) -> torch.dtype:
     return DTYPES[cfg.dtype]
 
 
+def finished_results(out_dir: Path) -> dict | None:
+    """The job's results.json when it says the job finished (no status "failed"), else None."""
+    try:
+        results = json.loads((Path(out_dir) / "results.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return results if isinstance(results, dict) and results.get("status") != "failed" else None
+
+
 def run_job(cfg: DictConfig, run: Callable[[DictConfig, Path], dict]) -> dict:
-    """``run(cfg, <Hydra's output dir>)``; a failing job leaves results.json with its error."""
+    """``run(cfg, <Hydra's output dir>)``; a failing job leaves results.json with its error.
+
+    With ``resume=true`` a job whose results.json says it finished is skipped.
+    """
     from hydra.core.hydra_config import HydraConfig
 
     out_dir = Path(HydraConfig.get().runtime.output_dir)
+    if cfg.get("resume", False) and (done := finished_results(out_dir)) is not None:
+        log.info("resume: %s finished before; skipped", out_dir)
+        return done
     try:
         return run(cfg, out_dir)
     except Exception as exc:

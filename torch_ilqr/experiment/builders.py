@@ -14,6 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 
 import torch_ilqr as ti
 from torch_ilqr.experiment.outputs import timed
+from torch_ilqr.experiment.progress import FanOut, IterationLines
 
 log = logging.getLogger("torch_ilqr.experiments")
 
@@ -64,11 +65,17 @@ def dynamics_for(problem: ti.problems.Problem, solver_cfg: DictConfig) -> ti.Dis
 
 
 def make_solver(problem, solver_cfg: DictConfig, logger=None, **overrides) -> ti.ILQR:
-    """``ti.ILQR`` from the solver group; ``overrides`` replace single options."""
+    """``ti.ILQR`` from the solver group; ``overrides`` replace single options.
+
+    With ``solver.progress``: a tqdm bar on a terminal, else an iteration line every 10 s.
+    """
+    tty = sys.stderr.isatty()
     options = dict(tol=solver_cfg.tol, max_iter=solver_cfg.max_iter,
                    line_search=solver_cfg.line_search, regularization=solver_cfg.regularization,
-                   progress=solver_cfg.progress and sys.stderr.isatty())
+                   progress=solver_cfg.progress and tty)
     options.update(overrides)
+    if solver_cfg.progress and not tty and overrides.get("progress", True):
+        logger = FanOut(logger, IterationLines(getattr(logger, "prefix", "iLQR")))
     return ti.ILQR(dynamics_for(problem, solver_cfg), problem.cost, logger=logger, **options)
 
 

@@ -23,7 +23,7 @@ from torch_ilqr.experiment.builders import (
     rom_batch,
     solve,
 )
-from torch_ilqr.experiment.outputs import Outputs, timed
+from torch_ilqr.experiment.outputs import Outputs, cached, timed
 from torch_ilqr.experiment.reproduction import reproduction_table
 
 
@@ -74,7 +74,7 @@ def open_loop(cfg: DictConfig, out: Outputs, problem) -> dict:
         errors.setdefault(method, {})[str(r)] = float(err[k])
         if not finite[k].all():
             first = int((~finite[k]).nonzero()[0])
-            blowups.setdefault(method, {})[str(r)] = float(problem.times[first])
+            blowups.setdefault(method, {})[str(r)] = round(float(problem.times[first]), 9)
         if r == cfg.open_loop.figure_order:
             lifted[method] = rom.system.lift(Xr)[k]
     times = {"reduction_s": red_times, "rom_batch_rollout_s": rom_time}
@@ -113,10 +113,13 @@ def closed_loop(cfg: DictConfig, out: Outputs, problem, tag: str = "closed_loop"
     orders = sorted({int(r) for r in cfg.rom.orders} | {int(cfg.rom.order)})
     methods = methods_of(cfg)
     results: dict = {"orders": orders, "linearization": cfg.solver.linearization}
-    batch = rom_batch(problem, methods, orders)
+    with out.phase(f"{tag}/reductions"):
+        batch = rom_batch(problem, methods, orders)
     rom, members, red_times = batch.problem, batch.members, batch.reduction_s
-    res = solve(rom, cfg, logger=out.solver_logger(f"{tag}/rom_cost"))
-    X_fom, J_fom = _fom_evaluation(problem, res.U)
+    with out.phase(f"{tag}/rom_ilqr"):
+        res = solve(rom, cfg, logger=out.solver_logger(f"{tag}/rom_cost"))
+    with out.phase(f"{tag}/fom_evaluation"):
+        X_fom, J_fom = _fom_evaluation(problem, res.U)
     histories, fom_costs, y_norms, u_norms = {}, {}, {}, {}
     for method in methods:
         by_order = {}
@@ -147,31 +150,52 @@ def closed_loop(cfg: DictConfig, out: Outputs, problem, tag: str = "closed_loop"
     y_norms["uncontrolled"] = problem.system.output(X0).norm(dim=-1)
     results["uncontrolled_cost"] = float(problem.cost.evaluate(X0, problem.zero_controls()))
     if cfg.closed_loop.fom_baseline:
+        with out.phase(f"{tag}/fom_ilqr"):
+            fom, X, U = fom_baseline(cfg, out, problem, tag)
+        results["fom_ilqr"] = fom
+        y_norms["FOM iLQR"] = problem.system.output(X).norm(dim=-1)
+        u_norms["FOM iLQR"] = U.norm(dim=-1)
+        log.info("FOM iLQR: cost %.4g, %d iterations, %.1f s", fom["cost"], fom["iterations"],
+                 fom["wall_time_s"])
+    suffix = "" if tag == "closed_loop" else f"_{tag}"
+    which = "" if tag == "closed_loop" else f" [{tag.replace('_', ' ')}]"
+    out.figure(plotting.plot_cost_history(histories, fom_costs, title="ROM cost per iteration; "
+                                          f"dashed: FOM cost (Fig. 4.7){which}"),
+               f"fig4_7_cost{suffix}")
+    out.figure(plotting.plot_norms(problem.times, y_norms, ylabel="||y(t)||₂",
+                                   title=f"FOM outputs under the ROM controls (Fig. 4.8){which}"),
+               f"fig4_8_output_norm{suffix}")
+    out.figure(plotting.plot_norms(problem.times[:-1], u_norms, ylabel="||u(t)||₂",
+                                   title=f"Controls (Fig. 4.9){which}"),
+               f"fig4_9_control_norm{suffix}")
+    return results
+
+
+def fom_baseline(cfg: DictConfig, out: Outputs, problem, tag: str):
+    """iLQR on the FOM from zero controls: (its results entry, X (N+1, n), U (N, m)), read
+    from the on-disk cache when the same problem and solver settings ran before."""
+    def compute():
         fom = make_solver(problem, cfg.solver, out.solver_logger(f"{tag}/fom_ilqr/cost"),
                           max_iter=cfg.closed_loop.fom_max_iter)
         res = fom.solve(problem.x0, problem.zero_controls())
-        results["fom_ilqr"] = {"cost": float(res.cost), "iterations": int(res.iterations),
-                               "converged": bool(res.converged), "wall_time_s": res.wall_time,
-                               "status": res.statuses()[0].name.lower(),
-                               "cost_history": res.cost_history}
-        y_norms["FOM iLQR"] = problem.system.output(res.X).norm(dim=-1)
-        u_norms["FOM iLQR"] = res.U.norm(dim=-1)
-        log.info("FOM iLQR: cost %.4g, %d iterations, %.1f s", float(res.cost),
-                 int(res.iterations), res.wall_time)
-    suffix = "" if tag == "closed_loop" else f"_{tag}"
-    out.figure(plotting.plot_cost_history(histories, fom_costs, title="ROM cost per iteration; "
-                                          "dashed: FOM cost (Fig. 4.7)"), f"fig4_7_cost{suffix}")
-    out.figure(plotting.plot_norms(problem.times, y_norms, ylabel="||y(t)||₂",
-                                   title="FOM outputs under the ROM controls (Fig. 4.8)"),
-               f"fig4_8_output_norm{suffix}")
-    out.figure(plotting.plot_norms(problem.times[:-1], u_norms, ylabel="||u(t)||₂",
-                                   title="Controls (Fig. 4.9)"), f"fig4_9_control_norm{suffix}")
-    return results
+        entry = {"cost": float(res.cost), "iterations": int(res.iterations),
+                 "converged": bool(res.converged), "wall_time_s": res.wall_time,
+                 "status": res.statuses()[0].name.lower(), "cost_history": res.cost_history}
+        return entry, res.X, res.U
+
+    if not cfg.closed_loop.fom_cache:
+        return compute()
+    key = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("system", "solver")}
+    key.update(fom_max_iter=cfg.closed_loop.fom_max_iter, dtype=cfg.dtype)
+    key["solver"].pop("progress", None)
+    return cached(cfg.closed_loop.fom_cache_dir, "fom_ilqr", key, compute)
 
 
 def _start(cfg: DictConfig, out_dir):
     dtype = setup(cfg)
-    return Outputs(cfg, out_dir), build_problem(cfg.system, dtype)
+    problem = build_problem(cfg.system, dtype)
+    make_solver(problem, cfg.solver)  # a bad solver option fails now, not after the reductions
+    return Outputs(cfg, out_dir), problem
 
 
 def run_hsv(cfg: DictConfig, out_dir) -> dict:
@@ -209,14 +233,20 @@ def run_main(cfg: DictConfig, out_dir) -> dict:
     the reproduction table (reproduction.md)."""
     start = time.perf_counter()
     out, problem = _start(cfg, out_dir)
-    results = {"hsv": hankel_values(cfg, out, problem), "open_loop": open_loop(cfg, out, problem)}
+    with out.phase("hsv"):
+        results = {"hsv": hankel_values(cfg, out, problem)}
+    with out.phase("open_loop"):
+        results["open_loop"] = open_loop(cfg, out, problem)
     closed_cfg = OmegaConf.merge(cfg, {"rom": {"orders": []}})
-    results["closed_loop"] = closed_loop(closed_cfg, out, problem)
+    with out.phase("closed_loop"):
+        results["closed_loop"] = closed_loop(closed_cfg, out, problem)
     ablation = OmegaConf.merge(closed_cfg, {"solver": {"linearization": "thesis"},
                                             "closed_loop": {"fom_baseline": False}})
-    results["thesis_linearization"] = closed_loop(ablation, out, problem,
-                                                  tag="thesis_linearization")
+    with out.phase("thesis_linearization"):
+        results["thesis_linearization"] = closed_loop(ablation, out, problem,
+                                                      tag="thesis_linearization")
     results["wall_time_s"] = time.perf_counter() - start
+    log.info("phase times (s): %s", {k: round(v, 1) for k, v in out.phases.seconds.items()})
     table = reproduction_table(results)
     (out.dir / "reproduction.md").write_text(table)
     log.info("reproduction table (%s):\n%s", out.dir / "reproduction.md", table)

@@ -113,6 +113,10 @@ class OpenLoopConfig:
 class ClosedLoopConfig:
     fom_baseline: bool = True    # also run iLQR on the full model
     fom_max_iter: int = 100
+    # the FOM baseline is stored on disk under a hash of (system, solver, fom_max_iter, dtype)
+    # and read back by any later job with the same settings; false: always recompute
+    fom_cache: bool = True
+    fom_cache_dir: str = "${oc.env:TORCH_ILQR_CACHE,'~/.cache/torch_ilqr'}"
 
 
 @dataclass
@@ -203,6 +207,7 @@ class JobConfig:
     seed: int = 0
     dtype: str = "float64"
     threads: int = 0             # torch.set_num_threads when > 0
+    resume: bool = False         # skip the job when its results.json says it finished
 
 
 @dataclass

@@ -3,8 +3,13 @@ scalars, and the hparams with the final metrics."""
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
+import logging
 import math
+import os
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -13,7 +18,10 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from torch_ilqr.experiment.progress import Phases
 from torch_ilqr.experiment.tensorboard import TensorBoardLogger, flatten_hparams, write_hparams
+
+log = logging.getLogger("torch_ilqr.experiments")
 
 
 def timed(fn: Callable, *args, **kwargs):
@@ -38,10 +46,46 @@ def to_jsonable(value):
     return value
 
 
-def save_results(out_dir: Path, results: dict, name: str = "results.json") -> Path:
-    path = Path(out_dir) / name
-    path.write_text(json.dumps(to_jsonable(results), indent=2))
+def atomic_write(path: Path, data: str | bytes) -> Path:
+    """Write to a temporary file beside ``path``, then rename it over ``path``: a reader (or a
+    kill mid-write) sees the old file or the new one, never a truncated one."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return path
+
+
+def save_results(out_dir: Path, results: dict, name: str = "results.json") -> Path:
+    """``results`` as JSON under ``out_dir``, written atomically."""
+    return atomic_write(Path(out_dir) / name, json.dumps(to_jsonable(results), indent=2))
+
+
+def cached(cache_dir: str, name: str, key: dict, compute: Callable[[], tuple]) -> tuple:
+    """``compute()`` (a tuple of tensors, numbers, strings, lists and dicts), stored on disk
+    under the SHA-256 of ``key`` (JSON) and read back when the same key comes again."""
+    text = json.dumps(key, sort_keys=True)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:20]
+    path = Path(os.path.expanduser(cache_dir)) / f"{name}-{digest}.pt"
+    if path.exists():
+        stored = torch.load(path, weights_only=True)
+        if stored.get("key") == text:
+            log.info("%s: read from the cache %s", name, path)
+            return tuple(stored["value"])
+    value = compute()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    torch.save({"key": text, "value": list(value)}, buffer)
+    atomic_write(path, buffer.getvalue())
+    log.info("%s: written to the cache %s", name, path)
+    return value
 
 
 class Outputs:
@@ -52,6 +96,7 @@ class Outputs:
         self.dir = Path(out_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.writer = None
+        self.phases = Phases()
         if cfg.logger.tensorboard:
             from torch.utils.tensorboard import SummaryWriter
 
@@ -73,13 +118,23 @@ class Outputs:
 
         plt.close(fig)
 
+    def phase(self, name: str):
+        """``with out.phase("name"):`` logs its start and end and records its seconds."""
+        return self.phases(name)
+
     def scalar(self, tag: str, value: float, step: int = 0) -> None:
-        if self.writer is not None:
+        """A TensorBoard scalar; non-finite values (a blown-up ROM) stay in results.json."""
+        if self.writer is not None and math.isfinite(value):
             self.writer.add_scalar(tag, float(value), step)
 
     def finish(self, results: dict, metrics: dict[str, float]) -> None:
+        """results.json (with ``phase_s``, the seconds of each phase) and the hparams."""
+        if self.phases.seconds:
+            results.setdefault("phase_s", dict(self.phases.seconds))
+        results.setdefault("status", "ok")
         save_results(self.dir, results)
         if self.writer is not None:
             hp = flatten_hparams(OmegaConf.to_container(self.cfg, resolve=True))
-            write_hparams(self.writer, hp, {f"hparam/{k}": float(v) for k, v in metrics.items()})
+            write_hparams(self.writer, hp, {f"hparam/{k}": float(v) for k, v in metrics.items()
+                                         if math.isfinite(float(v))})
             self.writer.close()
