@@ -37,3 +37,17 @@ def pendulum_problem(method: str = "euler", N: int = 100, dt: float = 0.01, r: f
     dyn = ti.discretize(ti.systems.InvertedPendulum(), dt, method)
     cost = ti.QuadraticCost(torch.zeros(2, 2), 0.5 * r * dt * torch.eye(1), 0.5 * torch.eye(2))
     return dyn, cost, torch.tensor([math.pi, 0.0]), torch.zeros(N, 1)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _fom_cache_in_a_temporary_dir(tmp_path_factory):
+    """The apps' FOM-baseline cache (closed_loop.fom_cache_dir) outside the user's home."""
+    import os
+
+    old = os.environ.get("TORCH_ILQR_CACHE")
+    os.environ["TORCH_ILQR_CACHE"] = str(tmp_path_factory.mktemp("fom_cache"))
+    yield
+    if old is None:
+        os.environ.pop("TORCH_ILQR_CACHE")
+    else:
+        os.environ["TORCH_ILQR_CACHE"] = old

@@ -8,8 +8,6 @@ on and keep their results.  Hydra exits non-zero at the end when any job failed.
 Linux and macOS only (``fork``).  Imports neither torch nor torch_ilqr.
 """
 
-from __future__ import annotations
-
 import logging
 import multiprocessing
 import multiprocessing.connection
@@ -55,7 +53,7 @@ def describe_exit(code: int) -> str:
     return f"killed by {name} (signal {-code}{oom})"
 
 
-def _child(launcher: IsolatedLauncher, sweep_config: DictConfig, conn) -> None:
+def _child(launcher: "IsolatedLauncher", sweep_config: DictConfig, conn) -> None:
     """Run one job in this (forked) process; send (ok, error text) and leave at once."""
     code = 0
     try:
@@ -129,7 +127,10 @@ class IsolatedLauncher(Launcher):
         return [returns[i] for i in sorted(returns)]
 
     def _collect(self, idx: int, overrides: list, proc, recv) -> JobReturn:
-        report = recv.recv() if recv.poll() else None
+        try:
+            report = recv.recv() if recv.poll() else None
+        except EOFError:  # it died without a word
+            report = None
         recv.close()
         proc.join()
         ret = JobReturn(overrides=overrides, status=JobStatus.COMPLETED)

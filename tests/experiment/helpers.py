@@ -49,11 +49,18 @@ def run_in_process(app: str, tmp_path, *overrides) -> dict:
     return json.loads((Path(tmp_path) / "results.json").read_text())
 
 
+def app_command(app, *overrides, multirun=False) -> tuple[list[str], dict]:
+    """The command line and environment of experiments/<app>.py: this checkout's torch_ilqr
+    and launcher plugin first on the path, whatever the venv has installed."""
+    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p)
+    env = dict(os.environ, HYDRA_FULL_ERROR="1", PYTHONPATH=path)
+    cmd = [sys.executable, str(REPO / "experiments" / f"{app}.py")]
+    return cmd + (["-m"] if multirun else []) + list(overrides), env
+
+
 def run_app(app, *overrides, multirun=False, check=True):
     """experiments/<app>.py in a subprocess (Hydra's job machinery included)."""
-    env = dict(os.environ, HYDRA_FULL_ERROR="1")
-    cmd = [sys.executable, str(REPO / "experiments" / f"{app}.py")]
-    cmd += (["-m"] if multirun else []) + list(overrides)
+    cmd, env = app_command(app, *overrides, multirun=multirun)
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     if check and proc.returncode != 0:
         raise AssertionError(f"{app} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")

@@ -185,9 +185,9 @@ def fom_baseline(cfg: DictConfig, out: Outputs, problem, tag: str):
 
     if not cfg.closed_loop.fom_cache:
         return compute()
-    key = {k: OmegaConf.to_container(cfg[k], resolve=True) for k in ("system", "solver")}
-    key.update(fom_max_iter=cfg.closed_loop.fom_max_iter, dtype=cfg.dtype)
-    key["solver"].pop("progress", None)
+    key = {"system": OmegaConf.to_container(cfg.system, resolve=True), "dtype": cfg.dtype,
+           "max_iter": cfg.closed_loop.fom_max_iter,
+           **{k: cfg.solver[k] for k in ("tol", "line_search", "regularization", "linearization")}}
     return cached(cfg.closed_loop.fom_cache_dir, "fom_ilqr", key, compute)
 
 

@@ -1,0 +1,160 @@
+"""Sweeps a user can trust: a killed job loses only itself, resume skips finished jobs,
+results.json is written atomically, and summarize counts every job of the sweep."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tests.experiment.helpers import REPO, app_command, run_app
+from torch_ilqr.experiment.summarize import main as summarize
+
+TINY = ["system.n=24", "system.horizon=40", "rom.order=3", "rom.method=bt",
+        "closed_loop.fom_baseline=false", "solver.progress=false", "logger.tensorboard=false",
+        "logger.figures=false"]
+
+WRITER = """
+import json, sys
+from pathlib import Path
+from torch_ilqr.experiment.outputs import save_results
+path, i = Path(sys.argv[1]), 0
+while True:  # alternate two ~4 MB results until killed
+    i += 1
+    save_results(path.parent, {"round": i, "payload": [i] * 1_000_000})
+"""
+
+
+def test_a_writer_killed_mid_write_leaves_a_whole_results_json(tmp_path):
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps({"round": 0}))
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    for delay in (0.7, 1.0, 1.3):  # the old write_text truncates the file at most kills
+        proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], env=env)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        data = json.loads(path.read_text())  # the old file or a new one, never a torn one
+        assert data["round"] == 0 or data["payload"] == [data["round"]] * 1_000_000
+    assert not list(tmp_path.glob("results.json?*"))
+
+
+def _fake_sweep(root: Path, task: list[str], jobs: dict[str, tuple[list[str], dict | None]]):
+    """multirun.yaml of a basic sweep with ``task`` overrides, and job folders named as given:
+    (overrides, results or None for a job that never wrote any)."""
+    hydra = {"sweeper": {"_target_": "hydra._internal.core_plugins.basic_sweeper.BasicSweeper",
+                         "max_batch_size": None, "params": None},
+             "overrides": {"task": task},
+             "job": {"config": {"override_dirname": {"exclude_keys": ["resume"]}}}}
+    root.mkdir(parents=True)
+    (root / "multirun.yaml").write_text(yaml.safe_dump({"hydra": hydra}))
+    for name, (overrides, results) in jobs.items():
+        (root / name / ".hydra").mkdir(parents=True)
+        (root / name / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+        if results is not None:
+            (root / name / "results.json").write_text(json.dumps(results))
+
+
+def _both(cost):
+    return {"bt": {"fom_cost": cost, "iterations": 3}, "lqgbt": {"fom_cost": cost + 1.0}}
+
+
+def test_summarize_counts_every_job_and_reads_rom_both(tmp_path, capsys):
+    sweep = tmp_path / "sweep"
+    _fake_sweep(sweep, ["rom.order=1,3,5,7", "seed=0"], {
+        "a": (["rom.order=1", "seed=0"], _both(10.0)),
+        "b": (["rom.order=3", "seed=0"], {"status": "failed", "error": "ValueError: order"}),
+        "c": (["rom.order=5", "seed=0"], None),  # killed: started, never wrote results
+    })  # rom.order=7 never started
+    assert summarize([str(sweep)]) == 0  # the defaults: --y "{rom.method}.fom_cost", rom=both
+    out = capsys.readouterr().out
+    assert "4 jobs: 1 ok, 1 failed, 2 missing." in out
+    assert "| bt | 1 | 10 |" in out and "| lqgbt | 1 | 11 |" in out
+    import csv
+
+    with open(sweep / "summary.csv") as f:
+        rows = {r["rom.order"]: r for r in csv.DictReader(f)}
+    assert {k: r["status"] for k, r in rows.items()} == {
+        "1": "ok", "3": "failed", "5": "missing", "7": "missing"}
+    assert "never started" in rows["7"]["note"] and "killed" in rows["5"]["note"]
+
+
+def test_summarize_fails_clearly_on_a_metric_that_is_nowhere(tmp_path, capsys):
+    sweep = tmp_path / "sweep"
+    _fake_sweep(sweep, ["rom.order=1,3"], {"a": (["rom.order=1"], _both(1.0)),
+                                           "b": (["rom.order=3"], _both(2.0))})
+    assert summarize([str(sweep), "--y", "{rom.method}.fom_cots"]) == 2
+    err = capsys.readouterr().err
+    assert "'{rom.method}.fom_cots'" in err and "bt.fom_cost" in err and "2 ok" in err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert summarize([str(empty)]) == 2
+    assert "no jobs" in capsys.readouterr().err
+
+
+def _children(pid: int) -> list[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(c) for c in path.read_text().split()] if path.exists() else []
+
+
+def _opens(pid: int, needle: str) -> bool:
+    """Whether process pid has a file open whose path contains needle (its job log)."""
+    try:
+        return any(needle in os.readlink(fd) for fd in Path(f"/proc/{pid}/fd").iterdir())
+    except OSError:
+        return False
+
+
+@pytest.mark.app
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_a_killed_job_loses_only_itself(tmp_path):
+    sweep = tmp_path / "sweep"
+    # job #0 iterates long (tol 0); it is SIGKILLed while job #1 runs beside it and #2 waits
+    args = [f"hydra.sweep.dir={sweep}", "hydra/launcher=local_processes", *TINY,
+            "solver.tol=0", "solver.max_iter=3000,4,5"]
+    cmd, env = app_command("burgers_closed_loop", *args, multirun=True)
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    victim, deadline = None, time.monotonic() + 120
+    while victim is None and time.monotonic() < deadline and proc.poll() is None:
+        victim = next((c for c in _children(proc.pid) if _opens(c, "max_iter=3000")), None)
+        time.sleep(0.05)
+    assert victim is not None, "job #0 never started"
+    time.sleep(0.5)
+    os.kill(victim, signal.SIGKILL)
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode != 0 and "killed by SIGKILL" in out, out[-3000:]
+    assert "3 jobs: 2 completed, 1 failed (#0)" in out
+    done = {p.parent.name: json.loads(p.read_text()) for p in sweep.glob("*/results.json")}
+    assert len(done) == 2 and all(r["bt"]["fom_cost"] > 0 for r in done.values())
+    assert not any("max_iter=3000" in name for name in done)
+    summary = subprocess.run([sys.executable, str(REPO / "experiments" / "summarize.py"),
+                              str(sweep), "--x", "solver.max_iter"], env=env,
+                             capture_output=True, text=True, timeout=120)
+    assert summary.returncode == 0, summary.stderr
+    assert "3 jobs: 2 ok, 0 failed, 1 missing." in summary.stdout
+
+
+@pytest.mark.app
+def test_resume_skips_the_finished_jobs(tmp_path):
+    sweep = tmp_path / "sweep"
+    args = [f"hydra.sweep.dir={sweep}", *TINY, "solver.max_iter=4,5"]
+    run_app("burgers_closed_loop", *args, multirun=True)
+    jobs = sorted(sweep.glob("*/results.json"))
+    assert len(jobs) == 2
+    kept, lost = jobs
+    marked = {**json.loads(kept.read_text()), "marker": "from the first run"}
+    kept.write_text(json.dumps(marked))
+    lost.unlink()  # as if its job had been killed
+    proc = run_app("burgers_closed_loop", *args, "resume=true", multirun=True)
+    assert json.loads(kept.read_text()) == marked  # skipped: not rerun, not rewritten
+    assert json.loads(lost.read_text())["bt"]["fom_cost"] > 0  # rerun in its old folder
+    assert "finished before; skipped" in proc.stdout + proc.stderr
+    assert len(list(sweep.glob("*/results.json"))) == 2
