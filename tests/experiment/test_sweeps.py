@@ -26,9 +26,11 @@ import json, sys
 from pathlib import Path
 from torch_ilqr.experiment.outputs import save_results
 path, i = Path(sys.argv[1]), 0
-while True:  # alternate two ~4 MB results until killed
+payload = "x" * 50_000_000
+print("writing", flush=True)
+while True:  # 50 MB results, rewritten until killed
     i += 1
-    save_results(path.parent, {"round": i, "payload": [i] * 1_000_000})
+    save_results(path.parent, {"round": i, "payload": payload})
 """
 
 
@@ -36,13 +38,15 @@ def test_a_writer_killed_mid_write_leaves_a_whole_results_json(tmp_path):
     path = tmp_path / "results.json"
     path.write_text(json.dumps({"round": 0}))
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    for delay in (0.7, 1.0, 1.3):  # the old write_text truncates the file at most kills
-        proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], env=env)
+    for delay in (0.3, 0.55, 0.8, 1.05):  # a plain write_text left a torn file at most kills
+        proc = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], env=env,
+                                stdout=subprocess.PIPE, text=True)
+        assert proc.stdout.readline() == "writing\n"
         time.sleep(delay)
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         data = json.loads(path.read_text())  # the old file or a new one, never a torn one
-        assert data["round"] == 0 or data["payload"] == [data["round"]] * 1_000_000
+        assert data["round"] == 0 or len(data["payload"]) == 50_000_000
     assert not list(tmp_path.glob("results.json?*"))
 
 
