@@ -20,6 +20,13 @@ def _axes(ax=None, figsize=(6.0, 4.0)):
     return ax.figure, ax
 
 
+def _integer_ticks(axis) -> None:
+    """Ticks at whole numbers only (orders, indices, iterations)."""
+    from matplotlib.ticker import MaxNLocator
+
+    axis.set_major_locator(MaxNLocator(integer=True))
+
+
 def _np(x) -> np.ndarray:
     return x.detach().cpu().numpy() if hasattr(x, "detach") else np.asarray(x)
 
@@ -62,6 +69,7 @@ def plot_singular_values(values: Mapping[str, Sequence[float]], *, count: int = 
             ax.plot(idx[~finite], np.ones((~finite).sum()), "^", color=f"C{i}", ms=8,
                     label=f"{name}: kept exactly (σ = ∞)")
     ax.set_xlabel("index")
+    _integer_ticks(ax.xaxis)
     ax.set_ylabel("σ_i / σ_max (finite)")
     ax.set_title(title)
     ax.legend()
@@ -86,6 +94,7 @@ def plot_errors_by_order(errors: Mapping[str, Mapping[int, float]], *,
                     transform=ax.get_xaxis_transform(), clip_on=False,
                     label=f"{name}: ROM blew up")
     ax.set_xlabel("ROM order r")
+    _integer_ticks(ax.xaxis)
     ax.set_ylabel("||y − y_r|| / ||y||")
     ax.set_title(title)
     ax.legend()
@@ -116,6 +125,7 @@ def plot_cost_history(histories: Mapping[str, Sequence[float]],
             ax.axhline(references[name], color=f"C{i}", ls="--", lw=1,
                        label=f"{name} (FOM cost of final control)")
     ax.set_xlabel("iteration")
+    _integer_ticks(ax.xaxis)
     ax.set_ylabel("J")
     ax.set_title(title)
     ax.legend()

@@ -213,7 +213,7 @@ def write_outputs(sweep_dir: Path, rows: list[dict], x: str, group: str, y: str)
         keys = available_keys(rows)
         shown = ", ".join(keys[:60]) + (f", ... ({len(keys)} in all)" if len(keys) > 60 else "")
         raise SummaryError(f"--y {y!r} (with --group {group!r}, --x {x!r}) resolves to no number "
-                           f"in any ok job ({counts_line(rows)}); numeric results keys: "
+                           f"in any ok job ({counts_line(rows)[:-1]}); numeric results keys: "
                            f"{shown or 'none'}")
     _plot(sweep_dir / "summary.png", table, rows, x, group, y)
     return {"rows": len(rows), "table": table,
