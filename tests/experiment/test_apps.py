@@ -102,8 +102,6 @@ def test_library_rejection_exits_nonzero_with_its_message(tmp_path):
 @pytest.mark.app
 @pytest.mark.parametrize("launcher", ["basic", "local_processes"])
 def test_two_job_multirun_and_summary(tmp_path, launcher):
-    if launcher == "local_processes":
-        pytest.importorskip("hydra_plugins.hydra_joblib_launcher", reason="the sweep extra")
     sweep = tmp_path / "sweep"
     run_app("burgers_closed_loop", f"hydra.sweep.dir={sweep}", *TINY_BURGERS,
             "closed_loop.fom_baseline=false", "rom.method=bt,lqgbt", f"hydra/launcher={launcher}",
