@@ -162,3 +162,73 @@ def test_resume_skips_the_finished_jobs(tmp_path):
     assert json.loads(lost.read_text())["bt"]["fom_cost"] > 0  # rerun in its old folder
     assert "finished before; skipped" in proc.stdout + proc.stderr
     assert len(list(sweep.glob("*/results.json"))) == 2
+
+
+def test_phases_and_iteration_lines_log_progress(caplog):
+    import logging
+
+    import torch
+
+    from torch_ilqr.experiment.progress import FanOut, IterationLines, Phases
+
+    caplog.set_level(logging.INFO, logger="torch_ilqr.experiments")
+    phases, lines = Phases(), IterationLines("rom", every_s=3600.0)
+    seen = []
+
+    class Recorder:
+        def on_iteration(self, it, cost, info):
+            seen.append(it)
+
+        def on_finish(self, result):
+            seen.append("end")
+
+    logger = FanOut(None, lines, Recorder())
+    with phases("solve"):
+        for it in range(5):
+            logger.on_iteration(it, torch.tensor([3.0 - it, 9.0]), {"active": 2})
+        logger.on_finish(type("R", (), {"iterations": torch.tensor(4),
+                                        "cost": torch.tensor([-1.0, 9.0])})())
+    text = caplog.text
+    assert "phase solve: started" in text and "phase solve: done in" in text
+    assert list(phases.seconds) == ["solve"] and phases.seconds["solve"] >= 0
+    assert text.count("rom: iteration") == 1  # the first; then one per hour
+    assert "rom: iteration 0, best cost 3, 2 of 2 members active" in text
+    assert "rom: finished after 4 iterations, best cost -1" in text
+    assert seen == [0, 1, 2, 3, 4, "end"]
+
+
+@pytest.mark.app
+def test_the_fom_baseline_is_computed_once_per_setting(tmp_path, caplog, monkeypatch):
+    import logging
+
+    from tests.experiment.helpers import run_in_process
+
+    caplog.set_level(logging.INFO, logger="torch_ilqr.experiments")
+    monkeypatch.setenv("TORCH_ILQR_CACHE", str(tmp_path / "cache"))
+    base = [o for o in TINY if not o.startswith("closed_loop.fom_baseline")]
+    base += ["closed_loop.fom_max_iter=3", "solver.max_iter=5"]
+    first = run_in_process("burgers_closed_loop", tmp_path / "a", *base, "rom.order=2")
+    second = run_in_process("burgers_closed_loop", tmp_path / "b", *base, "rom.order=3")
+    assert caplog.text.count("fom_ilqr: written to the cache") == 1
+    assert caplog.text.count("fom_ilqr: read from the cache") == 1
+    assert second["fom_ilqr"] == first["fom_ilqr"]
+    other = run_in_process("burgers_closed_loop", tmp_path / "c", *base, "rom.order=3",
+                           "closed_loop.fom_max_iter=2")  # another setting: computed anew
+    assert other["fom_ilqr"]["iterations"] == 2
+    assert caplog.text.count("fom_ilqr: written to the cache") == 2
+    assert len(list((tmp_path / "cache").glob("fom_ilqr-*.pt"))) == 2
+    uncached = run_in_process("burgers_closed_loop", tmp_path / "d", *base,
+                              "closed_loop.fom_cache=false")
+    assert uncached["fom_ilqr"]["cost"] == pytest.approx(first["fom_ilqr"]["cost"], rel=1e-12)
+    assert caplog.text.count("from the cache") == 1
+
+
+def test_a_bad_solver_option_fails_before_the_reductions(tmp_path, monkeypatch):
+    import torch_ilqr as ti
+    from tests.experiment.helpers import run_in_process
+
+    calls = []
+    monkeypatch.setattr(ti.problems, "balance", lambda *a, **k: calls.append(a))
+    with pytest.raises(ValueError, match="tol"):
+        run_in_process("burgers", tmp_path, *TINY, "solver.tol=-1")
+    assert calls == []
