@@ -158,7 +158,7 @@ def closed_loop(cfg: DictConfig, out: Outputs, problem, tag: str = "closed_loop"
         log.info("FOM iLQR: cost %.4g, %d iterations, %.1f s", fom["cost"], fom["iterations"],
                  fom["wall_time_s"])
     suffix = "" if tag == "closed_loop" else f"_{tag}"
-    which = "" if tag == "closed_loop" else f" [{tag.replace('_', ' ')}]"
+    which = "" if tag == "closed_loop" else f"\n{tag.replace('_', ' ')} (ablation)"
     out.figure(plotting.plot_cost_history(histories, fom_costs, title="ROM cost per iteration; "
                                           f"dashed: FOM cost (Fig. 4.7){which}"),
                f"fig4_7_cost{suffix}")

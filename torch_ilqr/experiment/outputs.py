@@ -3,6 +3,7 @@ scalars, and the hparams with the final metrics."""
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import io
 import json
@@ -70,20 +71,23 @@ def save_results(out_dir: Path, results: dict, name: str = "results.json") -> Pa
 
 def cached(cache_dir: str, name: str, key: dict, compute: Callable[[], tuple]) -> tuple:
     """``compute()`` (a tuple of tensors, numbers, strings, lists and dicts), stored on disk
-    under the SHA-256 of ``key`` (JSON) and read back when the same key comes again."""
+    under the SHA-256 of ``key`` (JSON) and read back when the same key comes again; a job
+    that asks while another computes it waits for that one (a file lock)."""
     text = json.dumps(key, sort_keys=True)
     digest = hashlib.sha256(text.encode()).hexdigest()[:20]
     path = Path(os.path.expanduser(cache_dir)) / f"{name}-{digest}.pt"
-    if path.exists():
-        stored = torch.load(path, weights_only=True)
-        if stored.get("key") == text:
-            log.info("%s: read from the cache %s", name, path)
-            return tuple(stored["value"])
-    value = compute()
     path.parent.mkdir(parents=True, exist_ok=True)
-    buffer = io.BytesIO()
-    torch.save({"key": text, "value": list(value)}, buffer)
-    atomic_write(path, buffer.getvalue())
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # jobs running side by side compute it once
+        if path.exists():
+            stored = torch.load(path, weights_only=True)
+            if stored.get("key") == text:
+                log.info("%s: read from the cache %s", name, path)
+                return tuple(stored["value"])
+        value = compute()
+        buffer = io.BytesIO()
+        torch.save({"key": text, "value": list(value)}, buffer)
+        atomic_write(path, buffer.getvalue())
     log.info("%s: written to the cache %s", name, path)
     return value
 
