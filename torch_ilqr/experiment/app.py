@@ -6,7 +6,6 @@ its script in ``experiments/`` is a ``@hydra.main`` function that calls ``run_jo
 
 from __future__ import annotations
 
-import json
 import logging
 import random
 import traceback
@@ -19,6 +18,7 @@ from omegaconf import DictConfig
 
 from torch_ilqr.experiment.config import register_configs
 from torch_ilqr.experiment.outputs import save_results
+from torch_ilqr.experiment.summarize import job_status
 
 log = logging.getLogger("torch_ilqr.experiments")
 register_configs()
@@ -40,12 +40,9 @@ def setup(cfg: DictConfig) -> torch.dtype:
 
 
 def finished_results(out_dir: Path) -> dict | None:
-    """The job's results.json when it says the job finished (no status "failed"), else None."""
-    try:
-        results = json.loads((Path(out_dir) / "results.json").read_text())
-    except (OSError, ValueError):
-        return None
-    return results if isinstance(results, dict) and results.get("status") != "failed" else None
+    """The job's results.json when it says the job finished (summarize's status "ok")."""
+    status, results, _ = job_status(Path(out_dir))
+    return results if status == "ok" else None
 
 
 def run_job(cfg: DictConfig, run: Callable[[DictConfig, Path], dict]) -> dict:
