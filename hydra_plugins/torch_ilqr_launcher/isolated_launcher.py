@@ -59,9 +59,23 @@ def describe_exit(code: int) -> str:
     return f"killed by {name} (signal {-code}{oom})"
 
 
+def _raise_exit(signum, frame):
+    raise SystemExit(128 + signum)
+
+
+def _exit_on_sigterm():
+    """SIGTERM to the launcher becomes SystemExit, so that it stops its jobs first; the old
+    handler (None off the main thread, where none can be set)."""
+    try:
+        return signal.signal(signal.SIGTERM, _raise_exit)
+    except ValueError:
+        return None
+
+
 def _child(launcher: "IsolatedLauncher", sweep_config: DictConfig, conn) -> None:
     """Run one job in this (forked) process; send (ok, error text) and leave at once."""
     code = 0
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the launcher's handler
     try:
         ret = run_job(hydra_context=launcher.hydra_context, task_function=launcher.task_function,
                       config=sweep_config, job_dir_key="hydra.sweep.dir",
@@ -106,6 +120,7 @@ class IsolatedLauncher(Launcher):
         pending = list(enumerate(job_overrides, start=initial_job_idx))
         running: dict = {}  # sentinel -> (idx, overrides, process, connection)
         returns: dict[int, JobReturn] = {}
+        old_handler = _exit_on_sigterm()
         try:
             while pending or running:
                 while pending and len(running) < self.n_jobs:
@@ -126,6 +141,8 @@ class IsolatedLauncher(Launcher):
                     returns[idx] = self._collect(idx, overrides, proc, recv)
         finally:
             self._stop(running)
+            if old_handler is not None:
+                signal.signal(signal.SIGTERM, old_handler)
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         bad = [i for i, r in returns.items() if r.status != JobStatus.COMPLETED]
         log.info("%d jobs: %d completed, %d failed%s", len(returns), len(returns) - len(bad),
