@@ -232,3 +232,17 @@ def test_a_bad_solver_option_fails_before_the_reductions(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="tol"):
         run_in_process("burgers", tmp_path, *TINY, "solver.tol=-1")
     assert calls == []
+
+
+def test_non_finite_values_stay_out_of_tensorboard_scalars(tmp_path):
+    from omegaconf import OmegaConf
+
+    from torch_ilqr.experiment.outputs import Outputs
+
+    cfg = OmegaConf.create({"logger": {"tensorboard": False, "figures": False}})
+    out = Outputs(cfg, tmp_path)
+    written = []
+    out.writer = type("W", (), {"add_scalar": lambda self, *a: written.append(a)})()
+    for value in (1.5, float("inf"), float("nan"), -float("inf")):
+        out.scalar("open_loop/bt_error", value, 3)
+    assert written == [("open_loop/bt_error", 1.5, 3)]
