@@ -194,8 +194,12 @@ def tables(results: dict) -> str:
 def run(cfg, out_dir):
     setup(cfg)
     out = Outputs(cfg, out_dir)
-    results = {"toy": toy(cfg), "pendulum": pendulum(cfg)}
-    results["burgers"] = burgers(cfg, out)
+    results = {}
+    for name, part in (("toy", toy), ("pendulum", pendulum)):
+        with out.phase(name):
+            results[name] = part(cfg)
+    with out.phase("burgers"):
+        results["burgers"] = burgers(cfg, out)
     toy_rows = results["toy"]
     series = {"zero start": {int(N): r["zero_start"]["iterations"] for N, r in toy_rows.items()},
               "u = 0.01 start": {int(N): r["constant_start"]["iterations"]

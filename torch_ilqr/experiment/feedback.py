@@ -139,13 +139,17 @@ def run(cfg, out_dir):
     norms: dict = {}
     best = None
     if cfg.closed_loop.fom_baseline:
-        results["fom_ilqr"], fom = fom_ilqr(cfg, problem, out.solver_logger("fom_ilqr/cost"))
+        with out.phase("fom_ilqr"):
+            results["fom_ilqr"], fom = fom_ilqr(cfg, problem,
+                                                out.solver_logger("fom_ilqr/cost"))
         best = results["fom_ilqr"]["cost"]
         norms["FOM iLQR"] = problem.system.output(fom.X).norm(dim=-1)
     for method in methods:
-        results[method] = main_order(cfg, out, problem, method, best, norms)
+        with out.phase(method):
+            results[method] = main_order(cfg, out, problem, method, best, norms)
         if orders:
-            results[method]["by_order"] = sweep(cfg, out, problem, method, orders)
+            with out.phase(f"{method}/by_order"):
+                results[method]["by_order"] = sweep(cfg, out, problem, method, orders)
     if orders:
         series = {f"{METHOD_NAMES[m]} {LABELS[n]}": {int(r): row[n] for r, row in
                                                results[m]["by_order"].items()}

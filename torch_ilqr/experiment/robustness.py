@@ -120,12 +120,14 @@ def run(cfg, out_dir):
     if "mismatch" in draws:
         results["viscosity_factors"] = draws["mismatch"]["viscosity_factors"]
     for method in methods:
-        ctrl = rom_controller(cfg, problem, method, [int(cfg.rom.order)],
-                              logger=out.solver_logger(f"{method}/rom_cost"))
+        with out.phase(f"{method}/rom_controller"):
+            ctrl = rom_controller(cfg, problem, method, [int(cfg.rom.order)],
+                                  logger=out.solver_logger(f"{method}/rom_cost"))
         entry = {"nominal": {k: v[0] for k, v in scenario_costs(cfg, problem, ctrl, {}).items()}}
         plots = {}
         for scenario, kwargs in draws.items():
-            costs = scenario_costs(cfg, problem, ctrl, kwargs)
+            with out.phase(f"{method}/{scenario}"):
+                costs = scenario_costs(cfg, problem, ctrl, kwargs)
             row = {name: summary(c) for name, c in costs.items()}
             row["feedback_wins"] = sum(f < o for f, o in zip(costs["feedback"],
                                                               costs["open_loop"], strict=True))
