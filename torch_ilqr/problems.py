@@ -156,12 +156,22 @@ def reduce(problem: Problem, projections) -> Problem:
     restricted by Wᵀ; x_r0 = Wᵀ x0.  A sequence gives one zero-padded batch
     (``StackedQuadraticSystem``), member k holding projections[k].
     """
-    fom, cost = problem.system, problem.cost
-    if cost.batch_size is not None:
+    if problem.cost.batch_size is not None:
         raise ValueError("reduce needs a problem whose cost terms are shared by all members")
     many = isinstance(projections, Sequence)
-    roms = [fom.project(p) for p in (projections if many else [projections])]
-    rom = StackedQuadraticSystem(roms) if many else roms[0]
+    roms = [problem.system.project(p) for p in (projections if many else [projections])]
+    return reduced_problem(problem, roms if many else roms[0])
+
+
+def reduced_problem(problem: Problem, roms) -> Problem:
+    """The ROM problem of ``problem`` for ROM system(s) built by the caller: one
+    ``ReducedQuadraticSystem`` (with V, W (n, r)) or a sequence of them, stacked as in
+    ``reduce`` (e.g. ROMs with learned or modified operators); costs as in ``reduce``."""
+    cost = problem.cost
+    if cost.batch_size is not None:
+        raise ValueError("reduced_problem needs a problem whose cost terms are shared by all "
+                         "members")
+    rom = StackedQuadraticSystem(list(roms)) if isinstance(roms, Sequence) else roms
     V, W = rom.V, rom.W
 
     def restricted(M) -> Tensor:  # Vᵀ M V, O(nnz r) for a sparse M

@@ -6,6 +6,10 @@ Runs once, at set-up; ``Projection`` holds V, W (n, r) with ``W.T @ V = I``, and
 Large sparse descriptor systems ``E x' = A x + B u`` (``large_scale``, ``low_rank``): low-rank
 Gramian factors by LR-ADI / RADI; then ``W.T @ E @ V = I`` and ``Projection.explicit()`` gives
 the projection of the explicit system ``x' = E^-1 A x + E^-1 B u``.
+
+ROMs that see the quadratic term (issue 16; docs/rom_comparison.md): ``pod`` (snapshots),
+``quadratic_balanced_truncation`` (truncated QB Gramians), ``operator_inference`` (a quadratic
+ROM learned by least squares), ``energy_preserving`` (a reduced G that conserves ||x_r||²).
 """
 
 from torch_ilqr.reduction.balanced import (
@@ -15,6 +19,7 @@ from torch_ilqr.reduction.balanced import (
     lqg_balanced_truncation,
     lqg_characteristic_values,
 )
+from torch_ilqr.reduction.energy import energy_preserving, energy_rate
 from torch_ilqr.reduction.large_scale import (
     low_rank_balanced_truncation,
     low_rank_lqg_balanced_truncation,
@@ -27,15 +32,33 @@ from torch_ilqr.reduction.low_rank import (
     riccati_lr_radi,
     riccati_residual_norm,
 )
+from torch_ilqr.reduction.opinf import (
+    QuadraticOperators,
+    backward_differences,
+    operator_inference,
+    select_regularization,
+    simulate_backward_euler,
+)
+from torch_ilqr.reduction.pod import pod
 from torch_ilqr.reduction.projection import Projection, ReductionWarning
+from torch_ilqr.reduction.quadratic_balanced import (
+    QuadraticGramians,
+    quadratic_balanced_truncation,
+    truncated_gramians,
+)
 from torch_ilqr.reduction.tustin import inverse_tustin, tustin
 
 __all__ = [
     "LOW_RANK_MIN_STATES",
     "LowRankFactor",
     "Projection",
+    "QuadraticGramians",
+    "QuadraticOperators",
     "ReductionWarning",
+    "backward_differences",
     "balanced_truncation",
+    "energy_preserving",
+    "energy_rate",
     "gramian_factors_lr_adi",
     "hankel_singular_values",
     "inverse_tustin",
@@ -45,7 +68,13 @@ __all__ = [
     "low_rank_lqg_balanced_truncation",
     "lyapunov_lr_adi",
     "lyapunov_residual_norm",
+    "operator_inference",
+    "pod",
+    "quadratic_balanced_truncation",
     "riccati_lr_radi",
     "riccati_residual_norm",
+    "select_regularization",
+    "simulate_backward_euler",
+    "truncated_gramians",
     "tustin",
 ]

@@ -67,3 +67,19 @@ def check_spd(value, name: str, m: int) -> np.ndarray:
             f"{name} must be symmetric positive definite, but its smallest eigenvalue is {lo:.3g}"
         )
     return 0.5 * (M + M.T)
+
+
+def as_quadratic_tensor(G, n: int) -> np.ndarray:
+    """G3 (n, n, n), symmetric in its last two indices, from G (n, n²), G3 (n, n, n) or an
+    object with ``dense()`` (a torch ``QuadraticTerm``): ``G (x ⊗ x) = Σ_jk G3[i, j, k] x_j x_k``.
+    """
+    if hasattr(G, "dense") and callable(G.dense):
+        G = G.dense()
+    G = np.asarray(G.detach().cpu().numpy() if hasattr(G, "detach") else G, dtype=np.float64)
+    if G.shape == (n, n * n):
+        G = G.reshape(n, n, n)
+    if G.shape != (n, n, n):
+        raise ValueError(f"G must have shape ({n}, {n * n}) or ({n}, {n}, {n}), got {G.shape}")
+    if not np.isfinite(G).all():
+        raise ValueError("G must be finite")
+    return 0.5 * (G + G.transpose(0, 2, 1))

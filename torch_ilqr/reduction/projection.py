@@ -18,7 +18,8 @@ import scipy.sparse
 
 from torch_ilqr.reduction._checks import as_matrix, check_order
 
-KINDS = ("bt", "lqgbt")
+KINDS = ("bt", "lqgbt", "pod", "qbbt")
+BOUNDED_KINDS = ("bt", "lqgbt")  # the kinds with an a-priori error bound
 
 
 class ReductionWarning(UserWarning):
@@ -39,8 +40,10 @@ class Projection:
         (``kind="lqgbt"``), descending; ``inf`` for the modes kept exactly, 0 past the ranks
         of the Gramian factors. Low-rank reductions report only the computed values
         (``num_exact`` + the rank of ``Lo^T E Rc``), not padded to n.
-    kind : {"bt", "lqgbt"}
-        Decides the error bound.
+    kind : {"bt", "lqgbt", "pod", "qbbt"}
+        Decides the error bound (BT, LQG-BT only). "pod": ``singular_values`` are the POD
+        singular values (``captured_energy``); "qbbt": the singular values of the truncated
+        quadratic-bilinear Gramians (``quadratic_balanced_truncation``).
     num_exact : int
         Number of marginal/unstable modes kept exactly (always 0 for LQG-BT).
     exact_eigenvalues : (num_exact,) complex
@@ -90,6 +93,9 @@ class Projection:
         sqrt(1 + sigma_i^2)`` (gap-metric bound of the normalized coprime factors).
         ``inf`` when r drops a mode kept exactly.
         """
+        if self.kind not in BOUNDED_KINDS:
+            raise ValueError(f"kind {self.kind!r} has no a-priori error bound "
+                             f"(only {BOUNDED_KINDS} do)")
         r = self.order if r is None else r
         if r < self.num_exact:
             return float("inf")
@@ -97,6 +103,15 @@ class Projection:
         if self.kind == "lqgbt":
             tail = tail / np.sqrt(1.0 + tail**2)
         return 2.0 * float(tail.sum())
+
+    def captured_energy(self, r: int | None = None) -> float:
+        """POD only: the fraction ``sum_{i<=r} sigma_i^2 / sum_i sigma_i^2`` of the snapshot
+        energy (E-norm) that the first r modes capture (default: this order)."""
+        if self.kind != "pod":
+            raise ValueError(f"captured_energy is for kind 'pod', not {self.kind!r}")
+        r = self.order if r is None else r
+        energy = self.singular_values**2
+        return float(energy[:r].sum() / energy.sum())
 
     def truncate(self, r: int) -> Projection:
         """The same balancing at order r, reusing the SVD (O(n r^2)).

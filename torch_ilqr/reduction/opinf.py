@@ -1,0 +1,148 @@
+"""Operator inference (Peherstorfer & Willcox 2016): a quadratic ROM learned from data, NumPy.
+
+Shapes: r reduced order, m inputs, k samples; reduced states Xr (k, r), their time
+derivatives dXr (k, r), inputs U (k, m); the ROM ``x_r' = A x_r + G3(x_r, x_r) + B u`` with
+A (r, r), G3 (r, r, r) symmetric in its last two indices, B (r, m).
+
+The regression (the same as PyPI ``opinf``'s ``L2Solver``):
+``min_O ||D Oᵀ - dXr||_F² + λ² ||O||_F²`` with the data matrix ``D = [Xr, Xr ⊛ Xr, U]`` (k, d),
+``Xr ⊛ Xr`` the r(r+1)/2 distinct products ``x_i x_j`` (i >= j), and ``O = [A, H, B]``.
+Solved as the stacked least-squares problem ``[D; λ I] Oᵀ = [dXr; 0]`` (``numpy.linalg.lstsq``).
+
+Derivatives: the FOM here is stepped by backward Euler, ``x_{k+1} = x_k + dt f(x_{k+1}, u_k)``,
+so ``(x_{k+1} - x_k) / dt`` is the exact derivative at the sample ``(x_{k+1}, u_k)``
+(``backward_differences``); projected on an orthonormal basis it is exactly ``Vᵀ f``.
+
+Regularizer rule (``select_regularization``): fit for every λ of a log grid and keep the one
+whose ROM, stepped by backward Euler from the validation trajectory's first state under its
+inputs, has the smallest relative error against it (blown-up ROMs score inf).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from torch_ilqr.reduction._checks import as_matrix
+
+
+@dataclass(frozen=True)
+class QuadraticOperators:
+    """A (r, r), G3 (r, r, r), B (r, m) of ``x' = A x + G3(x, x) + B u``; the λ used."""
+
+    A: np.ndarray
+    G3: np.ndarray
+    B: np.ndarray
+    regularization: float = 0.0
+
+    def rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """x' (..., r) for x (..., r), u (..., m)."""
+        return x @ self.A.T + np.einsum("abc,...b,...c->...a", self.G3, x, x) + u @ self.B.T
+
+
+def _pairs(r: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (i, j), i >= j, of the distinct quadratic monomials, ordered as opinf's."""
+    i, j = np.tril_indices(r)
+    return i, j
+
+
+def data_matrix(Xr: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """D = [Xr, Xr ⊛ Xr, U] (k, r + r(r+1)/2 + m)."""
+    i, j = _pairs(Xr.shape[1])
+    return np.hstack([Xr, Xr[:, i] * Xr[:, j], U])
+
+
+def _unpack(O: np.ndarray, r: int, m: int, lam: float) -> QuadraticOperators:
+    A, H, B = O[:, :r], O[:, r:-m], O[:, O.shape[1] - m:]
+    i, j = _pairs(r)
+    G3 = np.zeros((r, r, r))
+    G3[:, i, j] += 0.5 * H
+    G3[:, j, i] += 0.5 * H   # the diagonal i = j receives both halves
+    return QuadraticOperators(A, G3, B, lam)
+
+
+def _check_data(Xr, dXr, U):
+    Xr, dXr, U = as_matrix(Xr, "states"), as_matrix(dXr, "derivatives"), as_matrix(U, "inputs")
+    k, r = Xr.shape
+    if dXr.shape != (k, r):
+        raise ValueError(f"derivatives must have the shape of states {(k, r)}, got {dXr.shape}")
+    if U.shape[0] != k or U.shape[1] == 0:
+        raise ValueError(f"inputs must have shape ({k}, m), m >= 1, got {U.shape}")
+    return Xr, dXr, U
+
+
+def operator_inference(states, derivatives, inputs, regularization: float = 0.0
+                       ) -> QuadraticOperators:
+    """The quadratic ROM fitted to samples (states (k, r), derivatives (k, r), inputs (k, m))
+    by L2-regularized least squares (module docstring), λ = ``regularization`` >= 0."""
+    Xr, dXr, U = _check_data(states, derivatives, inputs)
+    lam = float(regularization)
+    if not lam >= 0:
+        raise ValueError(f"regularization must be >= 0, got {regularization!r}")
+    D = data_matrix(Xr, U)
+    d = D.shape[1]
+    if lam > 0:
+        D = np.vstack([D, lam * np.eye(d)])
+        dXr = np.vstack([dXr, np.zeros((d, Xr.shape[1]))])
+    Ot, *_ = np.linalg.lstsq(D, dXr, rcond=None)
+    return _unpack(Ot.T, Xr.shape[1], U.shape[1], lam)
+
+
+def backward_differences(X, U, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Samples of one backward-Euler trajectory X (N+1, n) under U (N, m): states
+    ``x_{k+1}`` (N, n), derivatives ``(x_{k+1} - x_k) / dt`` (N, n), inputs ``u_k`` (N, m)."""
+    X, U = as_matrix(X, "X"), as_matrix(U, "U")
+    if U.shape[0] != X.shape[0] - 1:
+        raise ValueError(f"U must have {X.shape[0] - 1} rows (one per step of X), got {U.shape}")
+    return X[1:], (X[1:] - X[:-1]) / dt, U
+
+
+def simulate_backward_euler(ops: QuadraticOperators, x0, U, dt: float, *, tol: float = 1e-12,
+                            max_newton: int = 20) -> np.ndarray:
+    """States (N+1, r) of ``x_{k+1} = x_k + dt f(x_{k+1}, u_k)`` (Newton per step); rows
+    after a failed step (non-finite or no Newton convergence) are nan."""
+    x = np.asarray(x0, dtype=np.float64).copy()
+    U = np.asarray(U, dtype=np.float64)
+    r = x.shape[0]
+    out = np.full((U.shape[0] + 1, r), np.nan)
+    out[0] = x
+    Gs = ops.G3 + ops.G3.transpose(0, 2, 1)
+    eye = np.eye(r)
+    for k, u in enumerate(U):
+        base, y = x + dt * (ops.B @ u), x.copy()
+        for _ in range(max_newton):
+            res = y - base - dt * (ops.A @ y + np.einsum("abc,b,c->a", ops.G3, y, y))
+            J = eye - dt * (ops.A + np.einsum("abc,c->ab", Gs, y))
+            step = np.linalg.solve(J, res)
+            y = y - step
+            if not np.isfinite(y).all():
+                return out
+            if np.linalg.norm(step) <= tol * (1.0 + np.linalg.norm(y)):
+                break
+        else:
+            return out
+        x = y
+        out[k + 1] = x
+    return out
+
+
+def select_regularization(states, derivatives, inputs, validation, *, grid=None
+                          ) -> tuple[QuadraticOperators, dict[float, float]]:
+    """Operator inference with λ chosen on a validation trajectory (module docstring).
+
+    validation: (Xv (N+1, r) reduced states, Uv (N, m) inputs, dt). grid: λ values (default
+    10^-8 .. 10^4, one per decade). Returns the best fit and {λ: validation error}.
+    """
+    Xv, Uv, dt = validation
+    Xv = as_matrix(Xv, "validation states")
+    grid = np.logspace(-8, 4, 13) if grid is None else np.asarray(grid, dtype=np.float64)
+    scores, best = {}, None
+    for lam in grid:
+        ops = operator_inference(states, derivatives, inputs, lam)
+        pred = simulate_backward_euler(ops, Xv[0], Uv, dt)
+        err = np.linalg.norm(pred - Xv) / np.linalg.norm(Xv)
+        scores[float(lam)] = float(err) if np.isfinite(err) else np.inf
+        if best is None or scores[float(lam)] < scores[best.regularization]:
+            best = ops
+    return best, scores
