@@ -2,7 +2,8 @@
 
 Groups shared by every app: ``system`` (one schema per option), ``solver``, ``rom``,
 ``logger``; then the sections of single apps (``open_loop``, ``closed_loop``, ``feedback``,
-``mpc``, ``robustness``, ``coarse_to_fine``, ``scaling``, ``large_scale``).  Each app has its
+``mpc``, ``robustness``, ``coarse_to_fine``, ``scaling``, ``large_scale``,
+``rom_comparison``).  Each app has its
 own root schema (``JobConfig`` plus only the sections it reads), so a job's config and its
 TensorBoard hparams hold nothing of other apps.
 
@@ -191,6 +192,27 @@ class LargeScaleConfig:
     sample_ms: float = 10.0      # interval of the RSS sampling thread of each phase
 
 
+@dataclass
+class RomComparisonConfig:
+    """Issue 16's ROM families on Burgers (``torch_ilqr.experiment.rom_families``)."""
+
+    methods: list[str] = field(default_factory=lambda: [
+        "bt", "lqgbt", "pod", "qbbt", "opinf", "bt_ep", "lqgbt_ep", "qbbt_ep"])
+    # FOM training runs for POD / OpInf: "zero" (uncontrolled), "random" (seeded piecewise-
+    # constant inputs), "sine" (the thesis's test inputs: makes the open-loop test in-sample)
+    training: list[str] = field(default_factory=lambda: ["zero", "random"])
+    random_amplitude: float = 0.03  # (B is large: 0.1 held 0.5 s blows the FOM up)
+    random_hold: int = 50        # steps each random level is held
+    # OpInf regularizer grid: every (λ_linear, λ_quadratic) pair of these two lists is fitted
+    # and the one with the smallest error on a validation trajectory is kept
+    opinf_grid: list[float] = field(default_factory=lambda: [1e-4, 1e-2, 1.0, 1e2])
+    opinf_quadratic_grid: list[float] = field(default_factory=lambda: [
+        1e-2, 1.0, 1e2, 1e4, 1e6])
+    qbbt_input_scale: float = 0.1  # γ: QB Gramians of the inputs γ u
+    blowup_factor: float = 10.0  # a ROM state lifted above this x max|x_FOM| counts as blow-up
+    max_iter: int = 100          # iLQR cap of the batched ROM solve
+
+
 # -- root schemas, one per app --------------------------------------------------------------------
 @dataclass
 class JobConfig:
@@ -242,10 +264,18 @@ class LargeScaleJobConfig(JobConfig):
     large_scale: LargeScaleConfig = field(default_factory=LargeScaleConfig)
 
 
+@dataclass
+class RomComparisonJobConfig(JobConfig):
+    open_loop: OpenLoopConfig = field(default_factory=OpenLoopConfig)
+    closed_loop: ClosedLoopConfig = field(default_factory=ClosedLoopConfig)
+    feedback: FeedbackConfig = field(default_factory=FeedbackConfig)
+    rom_comparison: RomComparisonConfig = field(default_factory=RomComparisonConfig)
+
+
 APP_SCHEMAS = {"low_dimensional": JobConfig, "thesis_burgers": ThesisBurgersConfig,
                "feedback": FeedbackJobConfig, "robustness": RobustnessJobConfig,
                "coarse_to_fine": CoarseToFineJobConfig, "scaling": ScalingJobConfig,
-               "large_scale": LargeScaleJobConfig}
+               "large_scale": LargeScaleJobConfig, "rom_comparison": RomComparisonJobConfig}
 
 
 def register_configs() -> None:

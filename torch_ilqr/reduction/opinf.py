@@ -13,7 +13,8 @@ Derivatives: the FOM here is stepped by backward Euler, ``x_{k+1} = x_k + dt f(x
 so ``(x_{k+1} - x_k) / dt`` is the exact derivative at the sample ``(x_{k+1}, u_k)``
 (``backward_differences``); projected on an orthonormal basis it is exactly ``Vᵀ f``.
 
-Regularizer rule (``select_regularization``): fit for every λ of a log grid and keep the one
+Regularizer rule (``select_regularization``): fit for every λ (or (λ_linear, λ_quadratic)
+pair: one weight for A and B, one for G) of a log grid and keep the one
 whose ROM, stepped by backward Euler from the validation trajectory's first state under its
 inputs, has the smallest relative error against it (blown-up ROMs score inf).
 """
@@ -34,7 +35,7 @@ class QuadraticOperators:
     A: np.ndarray
     G3: np.ndarray
     B: np.ndarray
-    regularization: float = 0.0
+    regularization: float | tuple[float, float] = 0.0
 
     def rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """x' (..., r) for x (..., r), u (..., m)."""
@@ -72,21 +73,31 @@ def _check_data(Xr, dXr, U):
     return Xr, dXr, U
 
 
-def operator_inference(states, derivatives, inputs, regularization: float = 0.0
-                       ) -> QuadraticOperators:
+def _penalty(regularization, r: int, m: int) -> np.ndarray:
+    """The (d,) diagonal of the Tikhonov matrix for λ or (λ_linear, λ_quadratic)."""
+    lam = np.broadcast_to(np.asarray(regularization, dtype=np.float64), (2,)) \
+        if np.ndim(regularization) == 0 else np.asarray(regularization, dtype=np.float64)
+    if lam.shape != (2,) or not (lam >= 0).all():
+        raise ValueError(f"regularization must be λ >= 0 or a pair (λ_linear, λ_quadratic) "
+                         f">= 0, got {regularization!r}")
+    q = r * (r + 1) // 2
+    return np.concatenate([np.full(r, lam[0]), np.full(q, lam[1]), np.full(m, lam[0])])
+
+
+def operator_inference(states, derivatives, inputs, regularization=0.0) -> QuadraticOperators:
     """The quadratic ROM fitted to samples (states (k, r), derivatives (k, r), inputs (k, m))
-    by L2-regularized least squares (module docstring), λ = ``regularization`` >= 0."""
+    by L2-regularized least squares (module docstring). ``regularization``: λ >= 0 for every
+    entry, or a pair (λ_linear for A and B, λ_quadratic for G), as is common practice."""
     Xr, dXr, U = _check_data(states, derivatives, inputs)
-    lam = float(regularization)
-    if not lam >= 0:
-        raise ValueError(f"regularization must be >= 0, got {regularization!r}")
+    r, m = Xr.shape[1], U.shape[1]
+    diag = _penalty(regularization, r, m)
     D = data_matrix(Xr, U)
-    d = D.shape[1]
-    if lam > 0:
-        D = np.vstack([D, lam * np.eye(d)])
-        dXr = np.vstack([dXr, np.zeros((d, Xr.shape[1]))])
+    if diag.any():
+        D = np.vstack([D, np.diag(diag)])
+        dXr = np.vstack([dXr, np.zeros((D.shape[1], r))])
     Ot, *_ = np.linalg.lstsq(D, dXr, rcond=None)
-    return _unpack(Ot.T, Xr.shape[1], U.shape[1], lam)
+    lam = regularization if np.ndim(regularization) == 0 else tuple(regularization)
+    return _unpack(Ot.T, r, m, lam)
 
 
 def backward_differences(X, U, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -128,21 +139,23 @@ def simulate_backward_euler(ops: QuadraticOperators, x0, U, dt: float, *, tol: f
 
 
 def select_regularization(states, derivatives, inputs, validation, *, grid=None
-                          ) -> tuple[QuadraticOperators, dict[float, float]]:
+                          ) -> tuple[QuadraticOperators, dict]:
     """Operator inference with λ chosen on a validation trajectory (module docstring).
 
-    validation: (Xv (N+1, r) reduced states, Uv (N, m) inputs, dt). grid: λ values (default
-    10^-8 .. 10^4, one per decade). Returns the best fit and {λ: validation error}.
+    validation: (Xv (N+1, r) reduced states, Uv (N, m) inputs, dt). grid: λ values or
+    (λ_linear, λ_quadratic) pairs (default 10^-8 .. 10^4, one per decade). Returns the best
+    fit (the first of equal scores) and {λ: validation error}.
     """
     Xv, Uv, dt = validation
     Xv = as_matrix(Xv, "validation states")
-    grid = np.logspace(-8, 4, 13) if grid is None else np.asarray(grid, dtype=np.float64)
-    scores, best = {}, None
+    grid = list(np.logspace(-8, 4, 13)) if grid is None else list(grid)
+    scores, best, best_err = {}, None, np.inf
     for lam in grid:
-        ops = operator_inference(states, derivatives, inputs, lam)
+        key = float(lam) if np.ndim(lam) == 0 else tuple(float(v) for v in lam)
+        ops = operator_inference(states, derivatives, inputs, key)
         pred = simulate_backward_euler(ops, Xv[0], Uv, dt)
-        err = np.linalg.norm(pred - Xv) / np.linalg.norm(Xv)
-        scores[float(lam)] = float(err) if np.isfinite(err) else np.inf
-        if best is None or scores[float(lam)] < scores[best.regularization]:
-            best = ops
+        err = float(np.linalg.norm(pred - Xv) / np.linalg.norm(Xv))
+        scores[key] = err if np.isfinite(err) else np.inf
+        if best is None or scores[key] < best_err:
+            best, best_err = ops, scores[key]
     return best, scores

@@ -1,0 +1,191 @@
+"""The ROM families of the comparison app as one zero-padded batch: BT, LQG-BT (the thesis),
+POD, QB-BT, operator inference, and energy-preserving ("_ep") variants of the balanced ones.
+
+Shapes: n FOM states, r order, m controls, N horizon, T training trajectories, K members.
+
+* "bt", "lqgbt": ``ti.problems.balance`` (Petrov–Galerkin projection of A, G, B, C).
+* "pod": snapshots of the FOM under the training inputs, ``ti.reduction.pod`` with E = M (the
+  FE mass matrix), Galerkin projection (test basis M V): ``V_rᵀ M V_r = I``.
+* "qbbt": ``ti.reduction.quadratic_balanced_truncation`` of (A, G, B, C) with input_scale γ.
+* "opinf": A, G, B learned on the POD basis from the same snapshots and their exact
+  backward-Euler derivatives; λ by ``select_regularization`` on a validation trajectory.
+* "<kind>_ep": the ROM of <kind> with ``energy_preserving(G_r, S)``, S = diag(1 / σ_i) (σ the
+  balancing's singular values, 1 for modes kept exactly): the reduced A_r of BT and QB-BT
+  satisfies ``A_r Σ + Σ A_rᵀ ≤ 0``, so with S = Σ⁻¹ the unforced ROM energy xᵀSx cannot grow.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+import torch_ilqr as ti
+from torch_ilqr.experiment.builders import projection
+from torch_ilqr.experiment.outputs import timed
+from torch_ilqr.systems.quadratic import ReducedQuadraticSystem
+
+BASE_METHODS = ("bt", "lqgbt", "pod", "qbbt", "opinf")
+EP_METHODS = ("bt_ep", "lqgbt_ep", "qbbt_ep")
+FAMILY_METHODS = BASE_METHODS + EP_METHODS
+FAMILY_NAMES = {"bt": "BT", "lqgbt": "LQG-BT", "pod": "POD", "qbbt": "QB-BT",
+                "opinf": "OpInf", "bt_ep": "BT+EP", "lqgbt_ep": "LQG-BT+EP",
+                "qbbt_ep": "QB-BT+EP"}
+TRAINING = ("zero", "sine", "random")
+
+
+@dataclass
+class TrainingData:
+    """FOM trajectories X (T, N+1, n) under inputs U (T, N, m); a validation pair (X, U)."""
+
+    X: torch.Tensor
+    U: torch.Tensor
+    X_val: torch.Tensor
+    U_val: torch.Tensor
+    seconds: float
+
+
+def random_inputs(problem, amplitude: float, hold: int, generator) -> torch.Tensor:
+    """(N, m) piecewise-constant inputs, N(0, amplitude²) held for ``hold`` steps."""
+    N, m = problem.horizon, problem.dynamics.control_dim
+    levels = torch.randn(math.ceil(N / hold), m, generator=generator, dtype=problem.x0.dtype)
+    return amplitude * levels.repeat_interleave(hold, dim=0)[:N]
+
+
+def training_inputs(cfg: DictConfig, problem, kind: str, generator) -> torch.Tensor:
+    c = cfg.rom_comparison
+    if kind == "zero":
+        return problem.zero_controls()
+    if kind == "sine":  # the thesis's test inputs: in-sample for the open-loop error
+        from torch_ilqr.experiment.burgers import sine_inputs
+
+        return sine_inputs(problem, cfg.open_loop.amplitude)
+    if kind == "random":
+        return random_inputs(problem, c.random_amplitude, c.random_hold, generator)
+    raise ValueError(f"rom_comparison.training entries must be in {TRAINING}, got {kind!r}")
+
+
+def training_data(cfg: DictConfig, problem) -> TrainingData:
+    """The FOM under every training input of cfg (one batched rollout) and a validation run
+    under fresh random inputs (seed + 1)."""
+    g = torch.Generator().manual_seed(int(cfg.seed))
+    U = torch.stack([training_inputs(cfg, problem, k, g) for k in cfg.rom_comparison.training])
+    g_val = torch.Generator().manual_seed(int(cfg.seed) + 1)
+    U_val = random_inputs(problem, cfg.rom_comparison.random_amplitude,
+                          cfg.rom_comparison.random_hold, g_val)
+    U_all = torch.cat([U, U_val[None]])
+    X_all, seconds = timed(problem.dynamics.rollout, problem.x0.expand(len(U_all), -1), U_all)
+    return TrainingData(X_all[:-1], U, X_all[-1], U_val, seconds)
+
+
+def _mass(system) -> np.ndarray:
+    return system.M.detach().cpu().numpy()
+
+
+def _rom(system, A, G3, B, V, W) -> ReducedQuadraticSystem:
+    dt = system.A.dtype
+    return ReducedQuadraticSystem(A, torch.as_tensor(G3, dtype=dt), B,
+                                  system.C @ torch.as_tensor(V, dtype=dt), V, W, dtype=dt)
+
+
+def _projected(system, proj) -> ReducedQuadraticSystem:
+    return system.project(proj)
+
+
+def energy_weight(proj) -> np.ndarray:
+    """S = diag(1/σ_i) of a balancing (1 for modes kept exactly), (r, r)."""
+    s = proj.singular_values[: proj.order]
+    return np.diag(np.where(np.isfinite(s), 1.0 / s, 1.0))
+
+
+def _energy_preserving(system, proj) -> ReducedQuadraticSystem:
+    rom = system.project(proj)
+    G3 = ti.reduction.energy_preserving(rom.G.dense().detach().cpu().numpy(), energy_weight(proj))
+    return _rom(system, rom.A, G3, rom.B, rom.V, rom.W)
+
+
+def _pod_projection(data: TrainingData, problem, order: int):
+    snaps = data.X.reshape(-1, data.X.shape[-1]).mT.detach().cpu().numpy()
+    return ti.reduction.pod(snaps, order, E=_mass(problem.system)).explicit()
+
+
+def _opinf_roms(cfg, problem, data: TrainingData, proj, orders) -> tuple[list, dict]:
+    """One learned ROM per order on the POD basis; {order: chosen λ}."""
+    states, ddts, inputs = [], [], []
+    for X, U in zip(data.X, data.U, strict=True):
+        s, d, u = ti.reduction.backward_differences(X.numpy(), U.numpy(), problem.dt)
+        states.append(s)
+        ddts.append(d)
+        inputs.append(u)
+    S, D, Uin = np.vstack(states), np.vstack(ddts), np.vstack(inputs)
+    c = cfg.rom_comparison
+    grid = [(float(a), float(b)) for a in c.opinf_grid for b in c.opinf_quadratic_grid]
+    roms, lams = [], {}
+    for r in orders:
+        p = proj.truncate(r)
+        V, W = p.V, p.W
+        val = (data.X_val.numpy() @ W, data.U_val.numpy(), problem.dt)
+        ops, _ = ti.reduction.select_regularization(S @ W, D @ W, Uin, val, grid=grid)
+        lams[r] = ops.regularization
+        roms.append(_rom(problem.system, ops.A, ops.G3, ops.B, V, W))
+    return roms, lams
+
+
+@dataclass
+class FamilyBatch:
+    """All (method, order) ROMs as one problem; per-method set-up seconds; OpInf λ's."""
+
+    problem: ti.problems.Problem
+    members: list[tuple[str, int]]
+    setup_s: dict[str, float]
+    regularization: dict[int, float]
+    training_s: float
+
+    def index(self, method: str, order: int) -> int:
+        return self.members.index((method, int(order)))
+
+
+def family_batch(cfg: DictConfig, problem, methods, orders) -> FamilyBatch:
+    """Every (method, order) ROM of ``methods`` x ``orders`` stacked in one ROM problem.
+
+    Set-up seconds: balancing (BT, LQG-BT, QB-BT) or POD / the regressions (OpInf); the
+    shared FOM training rollouts are reported apart (``training_s``)."""
+    unknown = sorted(set(methods) - set(FAMILY_METHODS))
+    if unknown:
+        raise ValueError(f"rom_comparison.methods must be in {FAMILY_METHODS}, got {unknown}")
+    system, top = problem.system, max(orders)
+    roms, members, seconds, lams = [], [], {}, {}
+    data = training_data(cfg, problem) if {"pod", "opinf"} & set(methods) else None
+    pod, pod_s = (timed(_pod_projection, data, problem, top) if data is not None
+                  else (None, 0.0))
+    bases: dict = {}
+    for method in methods:
+        base = method.removesuffix("_ep")
+        if method == "pod":
+            seconds[method] = pod_s
+            built = [_projected(system, pod.truncate(r)) for r in orders]
+        elif method == "opinf":
+            (built, lams), fit_s = timed(_opinf_roms, cfg, problem, data, pod, orders)
+            seconds[method] = pod_s + fit_s
+        else:
+            if base not in bases:
+                bases[base] = _balanced(cfg, problem, base, top)
+            proj, seconds[method] = bases[base]
+            make = _energy_preserving if method.endswith("_ep") else _projected
+            built = [make(system, proj.truncate(r)) for r in orders]
+        roms += built
+        members += [(method, r) for r in orders]
+    rom = ti.problems.reduced_problem(problem, roms)
+    return FamilyBatch(rom, members, seconds, lams, 0.0 if data is None else data.seconds)
+
+
+def _balanced(cfg, problem, method: str, order: int):
+    if method in ("bt", "lqgbt"):
+        return projection(problem, method, order)
+    s = problem.system
+    A, B, C = (t.detach().cpu().numpy() for t in (s.A, s.B, s.C))
+    return timed(ti.reduction.quadratic_balanced_truncation, A, s.G, B, C, order,
+                 input_scale=cfg.rom_comparison.qbbt_input_scale)
