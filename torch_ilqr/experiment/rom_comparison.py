@@ -77,9 +77,15 @@ def control_metrics(cfg: DictConfig, out: Outputs, problem, batch) -> dict:
     return {"rows": rows, "solve_s": res.wall_time}
 
 
+def _best(by: dict, orders, key: str) -> str:
+    """The smallest value of ``key`` over the orders, with its order (ties: lowest r)."""
+    v, r = min((by[str(r)][key], r) for r in orders)
+    return f"{cost_cell(v)} ({r})" if math.isfinite(v) else "∞"
+
+
 def table(results: dict, methods: list[str], orders: list[int]) -> str:
     """One summary table: per method, the bounded orders and the best of each criterion."""
-    head = ["method", "bounded orders (of %d)" % len(orders), "first blow-up (r: t)",
+    head = ["method", f"bounded orders (of {len(orders)})", "first blow-up (r: t)",
             "best e_r (r)", "best FOM cost, open loop (r)", "best FOM cost, feedback (r)",
             "median ROM iLQR it.", "set-up s"]
     body = []
@@ -88,14 +94,10 @@ def table(results: dict, methods: list[str], orders: list[int]) -> str:
         bounded = [r for r in orders if by[str(r)]["bounded"]]
         blown = [(r, by[str(r)]["blowup_time"]) for r in orders if not by[str(r)]["bounded"]]
 
-        def best(key):
-            vals = [(by[str(r)][key], r) for r in orders]
-            v, r = min(vals)
-            return f"{cost_cell(v)} ({r})" if math.isfinite(v) else "∞"
         its = sorted(by[str(r)]["iterations"] for r in orders)
         body.append([FAMILY_NAMES[m], str(len(bounded)),
                      f"{blown[0][0]}: {blown[0][1]:.2f} s" if blown else "none",
-                     best("error"), best("open_loop"), best("feedback"),
+                     *(_best(by, orders, k) for k in ("error", "open_loop", "feedback")),
                      str(its[len(its) // 2]), f"{results['setup_s'][m]:.2f}"])
     lines = markdown_table(head, body)
     fom = results.get("fom_ilqr")
