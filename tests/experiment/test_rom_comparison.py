@@ -21,7 +21,8 @@ def test_rom_comparison_tiny(tmp_path):
     run_app("burgers_rom_comparison", f"hydra.run.dir={tmp_path}", "system.n=16",
             "system.horizon=30", "rom.orders=[2,4]", "rom_comparison.max_iter=10",
             "solver.progress=false", "closed_loop.fom_max_iter=3", "threads=1",
-            "rom_comparison.opinf_grid=[1e-2]", "rom_comparison.opinf_quadratic_grid=[1,100]")
+            "rom_comparison.opinf_grid=[1e-2]", "rom_comparison.opinf_quadratic_grid=[1,100]",
+            "rom_comparison.training=[zero,random,fom_optimal]")
     res = json.loads((tmp_path / "results.json").read_text())
     assert set(res["by_method"]) == set(FAMILY_METHODS)
     for m, by in res["by_method"].items():

@@ -199,7 +199,8 @@ class RomComparisonConfig:
     methods: list[str] = field(default_factory=lambda: [
         "bt", "lqgbt", "pod", "qbbt", "opinf", "bt_ep", "lqgbt_ep", "qbbt_ep"])
     # FOM training runs for POD / OpInf: "zero" (uncontrolled), "random" (seeded piecewise-
-    # constant inputs), "sine" (the thesis's test inputs: makes the open-loop test in-sample)
+    # constant inputs), "sine" (the thesis's test inputs: makes the open-loop test in-sample),
+    # "fom_optimal" (the controls of iLQR on the FOM)
     training: list[str] = field(default_factory=lambda: ["zero", "random"])
     random_amplitude: float = 0.03  # (B is large: 0.1 held 0.5 s blows the FOM up)
     random_hold: int = 50        # steps each random level is held

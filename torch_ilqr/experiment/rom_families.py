@@ -24,7 +24,7 @@ import torch
 from omegaconf import DictConfig
 
 import torch_ilqr as ti
-from torch_ilqr.experiment.builders import projection
+from torch_ilqr.experiment.builders import projection, solve
 from torch_ilqr.experiment.outputs import timed
 from torch_ilqr.systems.quadratic import ReducedQuadraticSystem
 
@@ -34,7 +34,7 @@ FAMILY_METHODS = BASE_METHODS + EP_METHODS
 FAMILY_NAMES = {"bt": "BT", "lqgbt": "LQG-BT", "pod": "POD", "qbbt": "QB-BT",
                 "opinf": "OpInf", "bt_ep": "BT+EP", "lqgbt_ep": "LQG-BT+EP",
                 "qbbt_ep": "QB-BT+EP"}
-TRAINING = ("zero", "sine", "random")
+TRAINING = ("zero", "sine", "random", "fom_optimal")
 
 
 @dataclass
@@ -65,6 +65,9 @@ def training_inputs(cfg: DictConfig, problem, kind: str, generator) -> torch.Ten
         return sine_inputs(problem, cfg.open_loop.amplitude)
     if kind == "random":
         return random_inputs(problem, c.random_amplitude, c.random_hold, generator)
+    if kind == "fom_optimal":  # iLQR on the FOM (closed_loop.fom_max_iter iterations)
+        return solve(problem, cfg, max_iter=cfg.closed_loop.fom_max_iter).U.reshape(
+            problem.horizon, -1)
     raise ValueError(f"rom_comparison.training entries must be in {TRAINING}, got {kind!r}")
 
 
