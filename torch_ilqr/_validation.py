@@ -4,6 +4,9 @@ the argument and says what was expected and what was given."""
 from __future__ import annotations
 
 import math
+import os
+import sys
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -158,3 +161,15 @@ def check_input(t: Tensor, name: str, dim: int, like: Tensor) -> None:
 def to_numpy(t: Tensor):
     """A tensor's values as a NumPy array (detached, on the CPU)."""
     return t.detach().cpu().numpy()
+
+
+_PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep
+
+
+def warn_at_caller(message: str, category: type[Warning]) -> None:
+    """``warnings.warn`` attributed to the first frame outside the torch_ilqr package, so the
+    warning names the user's line (and filters keyed on the caller's module work)."""
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_code.co_filename.startswith(_PACKAGE_DIR):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, category, stacklevel=level + 1)

@@ -27,7 +27,6 @@ solutions exist for stabilizable and detectable systems, marginal or unstable.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -35,7 +34,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
-from torch_ilqr._validation import check_positive
+from torch_ilqr._validation import check_positive, warn_at_caller
 from torch_ilqr.reduction._checks import as_matrix, check_order, check_spd, check_system
 from torch_ilqr.reduction.gramians import lyapunov_pair, psd_factor, solve_riccati
 from torch_ilqr.reduction.large_scale import (
@@ -159,12 +158,10 @@ def _balance(split: _Split, kind: str, factors: GramianFactors, rank_tol: float 
 def _warn_unstable(split: _Split, threshold: float) -> None:
     unstable = split.eigenvalues[split.eigenvalues.real > threshold]
     if unstable.size:
-        warnings.warn(
+        warn_at_caller(
             f"A has {unstable.size} unstable eigenvalue(s) {np.round(unstable, 6)}; balanced "
             "truncation keeps them exactly in the ROM (singular values reported as inf)",
-            ReductionWarning,
-            stacklevel=4,
-        )
+            ReductionWarning)
 
 
 def _reduce(kind, A, B, C, order, *, R=None, stability_tol=1e-8, rank_tol=None) -> Projection:

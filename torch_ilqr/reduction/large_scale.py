@@ -27,14 +27,12 @@ far from 0 (beyond the stable ones nearest 0) is missed and makes LR-ADI fail (V
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from torch_ilqr._validation import check_positive
+from torch_ilqr._validation import check_positive, warn_at_caller
 from torch_ilqr.reduction._checks import as_matrix, check_order, check_spd
 from torch_ilqr.reduction.low_rank import (
     as_sparse_square,
@@ -145,12 +143,10 @@ def marginal_eigenspaces(A, E, threshold: float, num_eigs: int = 6):
 def _warn_unstable(eigenvalues: np.ndarray, threshold: float) -> None:
     unstable = eigenvalues[eigenvalues.real > threshold]
     if unstable.size:
-        warnings.warn(
+        warn_at_caller(
             f"A has {unstable.size} unstable eigenvalue(s) {np.round(unstable, 6)}; balanced "
             "truncation keeps them exactly in the ROM (singular values reported as inf)",
-            ReductionWarning,
-            stacklevel=3,
-        )
+            ReductionWarning)
 
 
 def _converged(factor, what: str):
@@ -198,12 +194,10 @@ def _square_root(Rc, Lo, E, exact_V, exact_W, kind, rank_tol, eigenvalues, info)
 def _at_order(full: Projection, order: int) -> Projection:
     """``full.truncate(order)``, capping an order above ``max_order`` with a ReductionWarning."""
     if order > full.max_order:
-        warnings.warn(
+        warn_at_caller(
             f"order {order} exceeds the numerical rank {full.max_order} of the {full.kind} "
             f"balancing (Gramian factor ranks {full.gramian_ranks}); using order {full.max_order}",
-            ReductionWarning,
-            stacklevel=3,
-        )
+            ReductionWarning)
         order = full.max_order
     return full.truncate(order)
 

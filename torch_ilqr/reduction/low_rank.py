@@ -39,7 +39,6 @@ marginal or unstable A.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,7 +46,7 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from torch_ilqr._validation import check_positive
+from torch_ilqr._validation import check_positive, warn_at_caller
 from torch_ilqr.reduction._checks import as_matrix, check_spd
 from torch_ilqr.reduction.projection import ReductionWarning
 
@@ -528,13 +527,11 @@ def _adi(F, G, runs, tol, max_iter, shifts, compress_tol) -> list[LowRankFactor]
         active = [run for run in active if not run.converged]
         steps += 1
     for run in active:
-        warnings.warn(
+        warn_at_caller(
             f"LR-ADI did not reach tol={tol:g} in {max_iter} steps (residual "
             f"{run.norms[-1]:.3g}); is the pencil stable, or are its marginal eigenvalues "
             "deflated?",
-            ReductionWarning,
-            stacklevel=3,
-        )
+            ReductionWarning)
     return [run.result(compress_tol) for run in runs]
 
 

@@ -18,12 +18,11 @@ The returned Projection has ``kind="pod"``, V = W (with E: the descriptor conven
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import scipy.linalg
 import scipy.sparse
 
+from torch_ilqr._validation import warn_at_caller
 from torch_ilqr.reduction._checks import as_matrix, check_order
 from torch_ilqr.reduction.projection import Projection, ReductionWarning
 
@@ -110,7 +109,7 @@ def pod(snapshots, order: int, *, E=None, method: str = "auto",
     q = min(int(np.count_nonzero(s > tol * s[0])), U.shape[1])
     U = U[:, :q]
     if order > q:
-        warnings.warn(f"order {order} exceeds the numerical rank {q} of the snapshots; "
-                      f"using order {q}", ReductionWarning, stacklevel=2)
+        warn_at_caller(f"order {order} exceeds the numerical rank {q} of the snapshots; "
+                      f"using order {q}", ReductionWarning)
         order = q
     return Projection(U, U, s, "pod", _right=U, _left=U, E=E).truncate(order)

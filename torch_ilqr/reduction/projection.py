@@ -10,12 +10,12 @@ ROM is again ``(W^T A V, W^T B, C V)``. For the equivalent explicit system
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse
 
+from torch_ilqr._validation import warn_at_caller
 from torch_ilqr.reduction._checks import as_matrix, check_order
 
 KINDS = ("bt", "lqgbt", "pod", "qbbt")
@@ -128,12 +128,10 @@ class Projection:
             raise ValueError("this Projection carries no bases for other orders")
         q = self._right.shape[1]
         if r > q:
-            warnings.warn(
+            warn_at_caller(
                 f"order {r} exceeds the numerical rank {q} of the {self.kind} balancing "
                 f"(Gramian factor ranks {self.gramian_ranks}); using order {q}",
-                ReductionWarning,
-                stacklevel=2,
-            )
+                ReductionWarning)
             r = q
         V, W = self._right[:, :r], self._left[:, :r]
         # Re-biorthogonalize: same subspaces, W^T E V = I to rounding however small sigma_r is.
