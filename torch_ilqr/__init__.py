@@ -9,7 +9,9 @@ from torch_ilqr.mpc import MPC, MPCResult
 from torch_ilqr.multistart import multistart
 from torch_ilqr.result import ILQRResult, Status
 from torch_ilqr.rollout import AffinePolicy, Rollout, simulate
+from torch_ilqr.scan import affine_scan, associative_scan
 from torch_ilqr.solver import ILQR, forward_pass
+from torch_ilqr.time_parallel import TimeParallel
 
 __all__ = [
     "ILQR",
@@ -26,6 +28,9 @@ __all__ = [
     "LQRSolution",
     "QuadraticCost",
     "Status",
+    "TimeParallel",
+    "affine_scan",
+    "associative_scan",
     "backward_pass",
     "discretize",
     "disturbances",

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from torch_ilqr import time_parallel as _tp
 from torch_ilqr._linalg import matvec
 from torch_ilqr._validation import batch_inputs
 from torch_ilqr.cost import QuadraticCost
@@ -105,6 +106,7 @@ class ILQR(nn.Module):
         logger=None,
         progress: bool = False,
         memory_budget: float | None = None,
+        time_parallel=False,
     ):
         super().__init__()
         for attr in ("state_dim", "control_dim", "step", "linearize"):
@@ -142,6 +144,7 @@ class ILQR(nn.Module):
         if memory_budget is not None and not memory_budget > 0:
             raise ValueError(f"memory_budget must be > 0 bytes or None, got {memory_budget}")
         self.memory_budget = memory_budget
+        self.time_parallel = _tp.options(time_parallel)
 
     def extra_repr(self) -> str:
         return (f"tol={self.tol}, max_iter={self.max_iter}, line_search={self.line_search}, "
@@ -182,6 +185,8 @@ class ILQR(nn.Module):
     def bytes_per_member(self, horizon: int, itemsize: int = 8) -> int:
         """Storage one member needs per iteration: Jacobians, their augmented copy, gains."""
         n, m = self.dynamics.state_dim, self.dynamics.control_dim
+        if self.time_parallel is not None:
+            return _tp.bytes_per_member(n, m, horizon, itemsize)
         return itemsize * horizon * (n * (n + m) + (n + 1) * (n + m + 1) + m * (n + 1) + 4 * n)
 
     def chunk_size(self, horizon: int, itemsize: int = 8) -> int:
@@ -205,6 +210,8 @@ class ILQR(nn.Module):
         return ILQRResult(**merged, cost_history=history)
 
     def _solve_batch(self, x0, U, dyn, cost, logger, progress) -> ILQRResult:
+        if self.time_parallel is not None:
+            return _tp.solve_batch(self, self.time_parallel, x0, U, dyn, cost, logger, progress)
         start = time.perf_counter()
         Bt = x0.shape[0]
         X = dyn.rollout(x0, U)

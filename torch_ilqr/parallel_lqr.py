@@ -1,0 +1,96 @@
+"""Parallel-in-time solve of the LQ subproblem with defects (Särkkä & García-Fernández,
+"Temporal parallelization of dynamic programming and linear quadratic control", IEEE TAC
+68(2), 2023): the value functions by one associative scan over time, the state update by a
+scan of affine maps; O(log N) sequential depth, no Python loop over time.
+
+Half-cost convention (as ``torch_ilqr.lqr``): minimize over δx, δu
+  Σ_k ½ δx_kᵀQ δx_k + q_kᵀδx_k + ½ δu_kᵀR δu_k + r_kᵀδu_k  +  ½ δx_NᵀQ_f δx_N + q_Nᵀδx_N
+s.t. δx_{k+1} = A_k δx_k + B_k δu_k + d_k, δx_0 = 0.
+Shapes: A (B, N, n, n), Bu (B, N, n, m), d, q (B, N, n), r (B, N, m), q_N (B, n);
+Q, Q_f (n, n) or (B, n, n); R (m, m) or (B, m, m) symmetric positive definite.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from torch_ilqr.lqr import _solve_positive_definite
+from torch_ilqr.scan import affine_scan, associative_scan
+
+
+@dataclass(frozen=True)
+class ParallelLQSolution:
+    S: Tensor   # (B, N+1, n, n) value Hessians: V_k(δx) = ½ δxᵀ S_k δx + s_kᵀ δx + const
+    s: Tensor   # (B, N+1, n)
+    G: Tensor   # (B, N, m, 1+n) [k | K]: δu_k = k_k + K_k δx_k
+    dX: Tensor  # (B, N+1, n) optimal δx (δx_0 = 0)
+    dU: Tensor  # (B, N, m)   optimal δu
+    ok: Tensor  # (B,) bool, every R + BᵀS_{k+1}B positive definite and all finite
+
+
+def _combine(first, then):
+    """Särkkä & García-Fernández (2023), Lemma 8: the element of steps i→k from i→j, j→k.
+    Elements (A, b, C, η, J) of the conditional value function
+    V(x_i | x_k) = max_λ ½ x_iᵀJ x_i − x_iᵀη + λᵀ(x_k − A x_i − b) − ½ λᵀC λ."""
+    A1, b1, C1, e1, J1 = first
+    A2, b2, C2, e2, J2 = then
+    n = A1.shape[-1]
+    M = torch.eye(n, dtype=A1.dtype, device=A1.device) + C1 @ J2  # I + C_ij J_jk
+    lu, piv = torch.linalg.lu_factor(M)
+    Y = torch.linalg.lu_solve(lu, piv, torch.cat([A1, (b1 + _mv(C1, e2)).unsqueeze(-1), C1],
+                                                 dim=-1))
+    Z = torch.linalg.lu_solve(lu, piv, torch.cat([J2 @ A1, (e2 - _mv(J2, b1)).unsqueeze(-1)],
+                                                 dim=-1), adjoint=True)  # (I + J_jk C_ij)⁻¹
+    A = A2 @ Y[..., :n]
+    b = _mv(A2, Y[..., n]) + b2
+    C = A2 @ Y[..., n + 1:] @ A2.mT + C2
+    e = _mv(A1.mT, Z[..., n]) + e1
+    J = A1.mT @ Z[..., :n] + J1
+    return A, b, 0.5 * (C + C.mT), e, 0.5 * (J + J.mT)
+
+
+def _mv(M: Tensor, v: Tensor) -> Tensor:
+    return (M @ v.unsqueeze(-1)).squeeze(-1)
+
+
+def _per_step(M: Tensor, Bn: int, steps: int) -> Tensor:
+    """A shared (n, n) or per-member (B, n, n) matrix as (B, steps, n, n)."""
+    M = M if M.ndim == 3 else M.expand(Bn, *M.shape)
+    return M.unsqueeze(1).expand(Bn, steps, *M.shape[-2:])
+
+
+def value_functions(A, Bu, d, Q, R, Qf, q, r, qN) -> tuple[Tensor, Tensor]:
+    """S (B, N+1, n, n), s (B, N+1, n) of the LQ problem above, by one reverse scan."""
+    Bn, N, n, m = Bu.shape
+    Rs = _per_step(R, Bn, N)
+    RinvBr = torch.linalg.solve(Rs, torch.cat([Bu.mT, r.unsqueeze(-1)], dim=-1))
+    # δu = v − R⁻¹ r: ½ vᵀRv, dynamics δx⁺ = A δx + B v + (d − B R⁻¹ r)
+    C = Bu @ RinvBr[..., :n]
+    b = d - _mv(Bu, RinvBr[..., n])
+    zeros = A.new_zeros(Bn, 1, n, n)
+    elems = (torch.cat([A, zeros], 1), torch.cat([b, A.new_zeros(Bn, 1, n)], 1),
+             torch.cat([0.5 * (C + C.mT), zeros], 1), torch.cat([-q, -qN.unsqueeze(1)], 1),
+             torch.cat([_per_step(Q, Bn, N), _per_step(Qf, Bn, 1)], 1))
+    _, _, _, eta, S = associative_scan(_combine, elems, dim=1, reverse=True)
+    return S, -eta
+
+
+def solve_lq(A, Bu, d, Q, R, Qf, q, r, qN) -> ParallelLQSolution:
+    """The LQ problem above: value functions, gains and the optimal (δX, δU), all by scans."""
+    Bn, N, n, m = Bu.shape
+    S, s = value_functions(A, Bu, d, Q, R, Qf, q, r, qN)
+    S1, s1 = S[:, 1:], s[:, 1:]
+    SB = S1 @ Bu
+    Quu = Bu.mT @ SB + _per_step(R, Bn, N)
+    Qu = r + _mv(Bu.mT, s1 + _mv(S1, d))
+    rhs = torch.cat([Qu.unsqueeze(-1), SB.mT @ A], dim=-1)
+    G, pd = _solve_positive_definite(0.5 * (Quu + Quu.mT), rhs)
+    G = -G
+    K = G[..., 1:]
+    dX = affine_scan(A + Bu @ K, _mv(Bu, G[..., 0]) + d, A.new_zeros(Bn, n))
+    dU = G[..., 0] + _mv(K, dX[:, :N])
+    finite = torch.isfinite(G).flatten(1).all(-1) & torch.isfinite(dX).flatten(1).all(-1)
+    return ParallelLQSolution(S, s, G, dX, dU, pd.all(-1) & finite)

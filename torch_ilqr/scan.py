@@ -1,0 +1,89 @@
+"""Associative (prefix) scans over a time dim in O(log N) sequential depth, no compiler needed.
+
+``associative_scan(combine, elems, dim)`` returns every prefix e_0 ⊗ e_1 ⊗ … ⊗ e_t of
+elements given as a tuple of tensors sharing the scanned dim (the odd–even recursion of
+Blelloch 1990 / ``jax.lax.associative_scan``: O(N) combines in 2 log₂ N batched calls).
+``affine_scan`` composes affine maps z ↦ M z + c over time, the state update of a linear
+recursion z_{t+1} = M_t z_t + c_t.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch import Tensor
+
+Elems = tuple[Tensor, ...]
+Combine = Callable[[Elems, Elems], Elems]
+
+
+def _slice(elems: Elems, dim: int, start: int, stop: int | None, step: int = 1) -> Elems:
+    return tuple(e[(slice(None),) * dim + (slice(start, stop, step),)] for e in elems)
+
+
+def _interleave(even: Elems, odd: Elems, dim: int) -> Elems:
+    """[e0, o0, e1, o1, …] along dim; even has as many entries as odd or one more."""
+    out = []
+    for a, b in zip(even, odd, strict=True):
+        d = dim
+        k = b.shape[d]
+        pairs = torch.stack([a.narrow(d, 0, k), b], dim=d + 1).flatten(d, d + 1)
+        out.append(pairs if a.shape[d] == k else torch.cat([pairs, a.narrow(d, k, 1)], dim=d))
+    return tuple(out)
+
+
+def associative_scan(combine: Combine, elems: Elems, dim: int = 1, reverse: bool = False
+                     ) -> Elems:
+    """Inclusive scan: out_t = e_0 ⊗ … ⊗ e_t (reverse: out_t = e_t ⊗ … ⊗ e_{N−1}).
+
+    ``combine(a, b)`` is a ⊗ b for batches of earlier elements a and later elements b (equal
+    shapes along every dim), associative.  elems: tensors with the same size N along ``dim``.
+    """
+    elems = tuple(elems)
+    if int(dim) < 0:
+        raise ValueError(f"dim must be >= 0 (elements may differ in ndim), got {dim}")
+    if not elems:
+        raise ValueError("elems must hold at least one tensor")
+    N = elems[0].shape[dim]
+    if any(e.shape[dim] != N for e in elems):
+        raise ValueError(f"every tensor of elems needs the same size along dim {dim}, got "
+                         f"{[tuple(e.shape) for e in elems]}")
+    if reverse:
+        flip = tuple(e.flip(dim) for e in elems)
+        out = _scan(lambda a, b: combine(b, a), flip, dim)
+        return tuple(e.flip(dim) for e in out)
+    return _scan(combine, elems, dim)
+
+
+def _scan(combine: Combine, elems: Elems, dim: int) -> Elems:
+    N = elems[0].shape[dim]
+    if N < 2:
+        return elems
+    reduced = combine(_slice(elems, dim, 0, N - 1, 2), _slice(elems, dim, 1, None, 2))
+    odd = _scan(combine, reduced, dim)  # prefixes ending at 1, 3, 5, …
+    if N > 2:
+        before = odd if N % 2 else _slice(odd, dim, 0, -1)
+        even = combine(before, _slice(elems, dim, 2, None, 2))  # prefixes ending at 2, 4, …
+        even = tuple(torch.cat([e.narrow(dim, 0, 1), v], dim=dim)
+                     for e, v in zip(elems, even, strict=True))
+    else:
+        even = _slice(elems, dim, 0, 1)
+    return _interleave(even, odd, dim)
+
+
+def _compose_affine(first: Elems, then: Elems) -> Elems:
+    M1, c1 = first
+    M2, c2 = then
+    return M2 @ M1, (M2 @ c1.unsqueeze(-1)).squeeze(-1) + c2
+
+
+def affine_scan(M: Tensor, c: Tensor, z0: Tensor) -> Tensor:
+    """z_{t+1} = M_t z_t + c_t for all t at once. M (B, N, n, n), c (B, N, n), z0 (B, n)
+    -> Z (B, N+1, n) with Z_0 = z0 (the prefix compositions of the maps, applied to z0)."""
+    if M.ndim != 4 or c.shape != M.shape[:-1] or z0.shape != (M.shape[0], M.shape[-1]):
+        raise ValueError(f"M must be (B, N, n, n), c (B, N, n), z0 (B, n); got "
+                         f"{tuple(M.shape)}, {tuple(c.shape)}, {tuple(z0.shape)}")
+    Mp, cp = associative_scan(_compose_affine, (M, c), dim=1)
+    Z = (Mp @ z0[:, None, :, None]).squeeze(-1) + cp
+    return torch.cat([z0.unsqueeze(1), Z], dim=1)

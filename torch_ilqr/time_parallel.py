@@ -1,0 +1,245 @@
+"""Time-parallel iLQR: Gauss–Newton multiple shooting with no Python loop over time in any
+pass (``ILQR(..., time_parallel=True)``; the sequential solver is ``torch_ilqr.solver``).
+
+The state trajectory X is a variable next to U; the defects d_k = F(X_k, U_k) − X_{k+1} are
+closed by the iterations.  Per iteration:
+  1. F and its Jacobians at every (member, step) pair in one batched call each (backward
+     Euler: one batched Newton solve over all steps, started from X_{k+1});
+  2. the LQ subproblem with defects solved by associative scans (``parallel_lqr.solve_lq``):
+     O(log N) sequential depth;
+  3. X + α δX, U + α δU for every step size α in one batched evaluation, the largest α that
+     decreases the merit φ = J + σ Σ_k ‖d_k‖₁ by at least ``armijo`` times its directional
+     derivative is taken (line_search=False: the full step, as Algorithm 1);
+     σ rises per member so that the step is a descent direction (Nocedal & Wright, eq. 18.36).
+A member has converged when |J_old − J| <= tol |J_old| with both iterates' defects below
+``defect_tol`` (1 + max|X|), or when no step decreases φ while the model predicts a decrease
+below tol |J| at negligible defects; statuses are those of ``torch_ilqr.result.Status``.
+Levenberg–Marquardt: a failed line search adds μ (tr R / m) I to R (a proximal term on δu,
+which leaves the fixed points unchanged), μ × ``reg_factor``; LINE_SEARCH_FAILED above reg_max.
+Shapes: x0 (B, n), X (B, N+1, n), U (B, N, m).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from torch_ilqr._sparse import to_dense
+from torch_ilqr.lqr import finite_rows
+from torch_ilqr.parallel_lqr import solve_lq
+from torch_ilqr.result import ILQRResult, Status
+
+INITS = ("rollout", "constant")
+
+
+@dataclass(frozen=True)
+class TimeParallel:
+    """Options of the time-parallel mode: ``ILQR(..., time_parallel=TimeParallel(...))``.
+
+    init: the first state trajectory, "rollout" (simulate U0 from x0: one sequential pass
+      before the iterations, so the first iterate is the sequential solver's) or "constant"
+      (X_k = x0 for all k; nothing sequential at all).
+    defect_tol: relative defect bound for convergence (None: max(1e-10, 100 eps)).
+    """
+
+    init: str = "rollout"
+    defect_tol: float | None = None
+
+    def __post_init__(self):
+        if self.init not in INITS:
+            raise ValueError(f"init must be one of {INITS}, got {self.init!r}")
+        if self.defect_tol is not None and not self.defect_tol > 0:
+            raise ValueError(f"defect_tol must be > 0 or None, got {self.defect_tol}")
+
+
+def options(value) -> TimeParallel | None:
+    """ILQR's ``time_parallel`` argument (bool or TimeParallel) as options, or None (off)."""
+    if isinstance(value, TimeParallel):
+        return value
+    if isinstance(value, bool):
+        return TimeParallel() if value else None
+    raise ValueError(f"time_parallel must be a bool or a TimeParallel, got {type(value)!r}")
+
+
+def bytes_per_member(n: int, m: int, horizon: int, itemsize: int = 8) -> int:
+    """Storage one member needs per iteration: scan elements and their levels, Jacobians,
+    gains, line-search candidates (about 12 n² + 4 n m per step)."""
+    return itemsize * horizon * (12 * n * n + 4 * n * m + 8 * (n + m))
+
+
+def _rows(idx: Tensor, *tensors: Tensor) -> tuple[Tensor, ...]:
+    return tuple(t.index_select(0, idx) for t in tensors)
+
+
+def _mv(M: Tensor, v: Tensor) -> Tensor:
+    return (M @ v.unsqueeze(-1)).squeeze(-1)
+
+
+class _Problem:
+    """Dynamics and cost of the active members, evaluated over all steps at once."""
+
+    def __init__(self, dyn, cost):
+        self.dyn, self.cost = dyn, cost
+
+    def select(self, idx: Tensor) -> _Problem:
+        return _Problem(self.dyn.select(idx), self.cost.select(idx))
+
+    def step_all(self, X: Tensor, U: Tensor) -> Tensor:
+        """F(X_k, U_k) for every k: (B, N, n), started from X_{k+1} for implicit steps."""
+        N = U.shape[1]
+        guess = X[:, 1:] if self.dyn.accepts_guess else None
+        if guess is None:
+            return self.dyn.step(X[:, :N], U)
+        return self.dyn.step(X[:, :N], U, guess)
+
+
+def _defects(F: Tensor, X: Tensor) -> Tensor:
+    return F - X[:, 1:]
+
+
+def _merit_terms(cost, X, U, F):
+    """(J (B,), Σ‖d‖₁ (B,), max|d| (B,)) at (X, U) with F = F(X, U)."""
+    d = _defects(F, X)
+    return cost.evaluate(X, U), d.abs().flatten(1).sum(-1), d.abs().flatten(1).amax(-1)
+
+
+def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logger, progress
+                ) -> ILQRResult:
+    """The time-parallel iterations for one batch; ``ilqr`` supplies tol, max_iter, line
+    search and regularization settings (see ``torch_ilqr.solver.ILQR``)."""
+    start = time.perf_counter()
+    Bt, N, m = U.shape
+    n = x0.shape[-1]
+    prob = _Problem(dyn, cost)
+    if opts.init == "rollout":
+        X = dyn.rollout(x0, U)
+    else:
+        X = x0.unsqueeze(1).expand(Bt, N + 1, n).clone()
+    F = prob.step_all(X, U)
+    J, dsum, dmax = _merit_terms(cost, X, U, F)
+    status = torch.full((Bt,), int(Status.RUNNING), dtype=torch.long, device=x0.device)
+    status[~finite_rows(X, F, J)] = int(Status.DIVERGED)
+    iters = torch.zeros(Bt, dtype=torch.long, device=x0.device)
+    mu = torch.full((Bt,), ilqr.regularization, dtype=x0.dtype, device=x0.device)
+    sigma = torch.zeros(Bt, dtype=x0.dtype, device=x0.device)
+    G = X.new_zeros(Bt, N, m, 1 + n)
+    eps = torch.finfo(x0.dtype).eps
+    dtol = opts.defect_tol if opts.defect_tol is not None else max(1e-10, 100 * eps)
+    history = [J.clone()]
+    if logger is not None:
+        logger.on_iteration(0, J, {"active": Bt, "mu": mu})
+    step = _Iteration(ilqr, dtol)
+    for it in range(1, ilqr.max_iter + 1):
+        idx = (status == int(Status.RUNNING)).nonzero().squeeze(1)
+        if idx.numel() == 0:
+            break
+        full = idx.numel() == Bt
+        state = (X, U, F, J, dsum, dmax, mu, sigma)
+        sub = state if full else _rows(idx, *state)
+        out = step(prob if full else prob.select(idx), *sub)
+        if full:
+            (X, U, F, J, dsum, dmax, mu, sigma), status, G = out[:8], out[8], out[9]
+        else:
+            for whole, part in zip((X, U, F, J, dsum, dmax, mu, sigma, status, G), out,
+                                   strict=True):
+                whole[idx] = part
+        iters[idx] += 1
+        history.append(J.clone())
+        if logger is not None:
+            logger.on_iteration(it, J, {"active": idx.numel(), "mu": mu})
+    status[status == int(Status.RUNNING)] = int(Status.MAX_ITER)
+    result = ILQRResult(
+        X=X, U=U, cost=J, iterations=iters, converged=status == int(Status.CONVERGED),
+        cost_history=torch.stack(history), K=G[..., 1:], k=G[..., 0], status=status,
+        wall_time=time.perf_counter() - start,
+    )
+    if logger is not None:
+        logger.on_finish(result)
+    return result
+
+
+class _Iteration:
+    """One Gauss–Newton multiple-shooting iteration for the active members."""
+
+    def __init__(self, ilqr, dtol: float):
+        self.s = ilqr
+        self.dtol = dtol
+
+    def __call__(self, prob: _Problem, X, U, F, J, dsum, dmax, mu, sigma):
+        s, cost = self.s, prob.cost
+        Bn, N, m = U.shape
+        A, Bu = prob.dyn.step_jacobians(X[:, :N], U, F)
+        qx, ru, qN = cost.gradients(X, U)
+        Q, Qf, R = to_dense(cost.Q), to_dense(cost.Qf), cost.R
+        Rreg = R + (mu * R.diagonal(dim1=-2, dim2=-1).sum(-1) / m)[:, None, None] * torch.eye(
+            m, dtype=R.dtype, device=R.device)
+        lq = solve_lq(A, Bu, _defects(F, X), Q, Rreg, Qf, qx, ru, qN)
+        dX, dU = lq.dX, lq.dU
+        # model of J (full scale) along the step: slope g = ∇J·δ, curvature h = δᵀ∇²J δ
+        g = 2.0 * ((qx * dX[:, :N]).flatten(1).sum(-1) + (ru * dU).flatten(1).sum(-1)
+                   + (qN * dX[:, N]).sum(-1))
+        h = 2.0 * (_quad(dX[:, :N], Q) + _quad(dU, R) + _quad(dX[:, N], Qf))
+        need = (g + 0.5 * h) / (0.5 * dsum)  # σ making Dφ <= −½ σ Σ‖d‖₁ − ½ h
+        sigma = torch.where((dsum > 0) & (sigma < need), 1.1 * need, sigma)
+        slope = g - sigma * dsum
+        phi = J + sigma * dsum
+        scale = 1.0 + X.abs().flatten(1).amax(-1)
+        feasible = dmax <= self.dtol * scale
+        alphas = s.alphas if s.line_search else (1.0,)
+        Xn, Un, Fn, Jn, dsn, dmn, accepted = self._search(prob, X, U, dX, dU, phi, slope,
+                                                          sigma, alphas, lq.ok, F, J, dsum,
+                                                          dmax)
+        status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
+        feasible_new = dmn <= self.dtol * (1.0 + Xn.abs().flatten(1).amax(-1))
+        small = (J - Jn).abs() <= s.tol * J.abs()
+        status[accepted & feasible & feasible_new & small] = int(Status.CONVERGED)
+        stationary = ~accepted & lq.ok & feasible & (-slope <= s.tol * J.abs())
+        status[stationary] = int(Status.CONVERGED)
+        if s.line_search:
+            raise_mu = ~accepted & ~stationary
+            mu_up = torch.clamp(mu * s.reg_factor, min=s.reg_min)
+            mu_down = mu / s.reg_factor
+            mu_down = torch.where(mu_down < s.reg_min, torch.zeros_like(mu), mu_down)
+            mu = torch.where(raise_mu, mu_up, mu_down)
+            status[raise_mu & (mu > s.reg_max)] = int(Status.LINE_SEARCH_FAILED)
+            status[~finite_rows(lq.G)] = int(Status.DIVERGED)
+        else:
+            status[~lq.ok] = int(Status.NOT_POSITIVE_DEFINITE)
+            status[~accepted & lq.ok | ~finite_rows(lq.G)] = int(Status.DIVERGED)
+        return Xn, Un, Fn, Jn, dsn, dmn, mu, sigma, status, lq.G
+
+    def _search(self, prob, X, U, dX, dU, phi, slope, sigma, alphas, ok, F, J, dsum, dmax):
+        """Every α at once: the largest one with sufficient merit decrease (line search) or
+        α = 1 when finite (full step).  Returns the new iterate and which members moved."""
+        s = self.s
+        Bn = X.shape[0]
+        a = torch.tensor(alphas, dtype=X.dtype, device=X.device)
+        na = a.numel()
+        Xc = (X.unsqueeze(0) + a[:, None, None, None] * dX.unsqueeze(0)).flatten(0, 1)
+        Uc = (U.unsqueeze(0) + a[:, None, None, None] * dU.unsqueeze(0)).flatten(0, 1)
+        rep = _Problem(prob.dyn, prob.cost) if na == 1 else prob.select(
+            torch.arange(Bn, device=X.device).repeat(na))
+        Fc = rep.step_all(Xc, Uc)
+        Jc, dsc, dmc = _merit_terms(rep.cost, Xc, Uc, Fc)
+        good = finite_rows(Xc, Fc, Jc).reshape(na, Bn) & ok.unsqueeze(0)
+        if s.line_search:
+            phic = (Jc + sigma.repeat(na) * dsc).reshape(na, Bn)
+            good &= (phic < phi) & (phic - phi <= s.armijo * a[:, None] * slope)
+        accepted = good.any(0)
+        first = torch.where(good, torch.arange(na, device=X.device)[:, None], na).amin(0)
+        pick = first.clamp(max=na - 1) * Bn + torch.arange(Bn, device=X.device)
+        out = []
+        for cand, old in ((Xc, X), (Uc, U), (Fc, F), (Jc, J), (dsc, dsum), (dmc, dmax)):
+            c = cand.index_select(0, pick)
+            keep = accepted.reshape(-1, *([1] * (c.ndim - 1)))
+            out.append(torch.where(keep, c, old))
+        return (*out, accepted)
+
+
+def _quad(V: Tensor, M: Tensor) -> Tensor:
+    """Σ over all but the member dim of vᵀ M v. V (B, ..., n), M (n, n) or (B, n, n)."""
+    W = V.reshape(V.shape[0], -1, V.shape[-1])
+    return (W * (W @ M)).flatten(1).sum(-1)
