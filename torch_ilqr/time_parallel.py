@@ -10,7 +10,8 @@ closed by the iterations.  Per iteration:
   3. X + α δX, U + α δU for every step size α in one batched evaluation, the largest α that
      decreases the merit φ = J + σ Σ_k ‖d_k‖₁ by at least ``armijo`` times its directional
      derivative is taken (line_search=False: the full step, as Algorithm 1);
-     σ rises per member so that the step is a descent direction (Nocedal & Wright, eq. 18.36).
+     σ rises per member above 1.1 max|λ| (λ the LQ costates) and so that the step is a
+     descent direction (Nocedal & Wright, eq. 18.36); it never falls.
 A member has converged when |J_old − J| <= tol |J_old| with both iterates' defects below
 ``defect_tol`` (1 + max|X|), or when no step decreases φ while the model predicts a decrease
 below tol |J| at negligible defects; statuses are those of ``torch_ilqr.result.Status``.
@@ -184,6 +185,9 @@ class _Iteration:
         h = 2.0 * (_quad(dX[:, :N], Q) + _quad(dU, R) + _quad(dX[:, N], Qf))
         need = (g + 0.5 * h) / (0.5 * dsum)  # σ making Dφ <= −½ σ Σ‖d‖₁ − ½ h
         sigma = torch.where((dsum > 0) & (sigma < need), 1.1 * need, sigma)
+        # an exact penalty needs σ > ‖λ‖∞, λ_k = 2 (s_k + S_k δx_k) the LQ costates of J
+        lam = 2.0 * (lq.s[:, 1:] + _mv(lq.S[:, 1:], dX[:, 1:]))
+        sigma = torch.maximum(sigma, 1.1 * lam.abs().flatten(1).amax(-1))
         slope = g - sigma * dsum
         phi = J + sigma * dsum
         scale = 1.0 + X.abs().flatten(1).amax(-1)
