@@ -7,8 +7,8 @@ closed by the iterations.  Per iteration:
      Euler: one batched Newton solve over all steps, started from X_{k+1});
   2. the LQ subproblem with defects solved by associative scans (``parallel_lqr.solve_lq``):
      O(log N) sequential depth;
-  3. X + α δX, U + α δU for every step size α in one batched evaluation, the largest α that
-     decreases the merit φ = J + σ Σ_k ‖d_k‖₁ by at least ``armijo`` times its directional
+  3. X + α δX, U + α δU for α = 1, then every other step size α in one batched evaluation
+     for the members it failed; the largest α that decreases the merit φ = J + σ Σ_k ‖d_k‖₁ by at least ``armijo`` times its directional
      derivative is taken (line_search=False: the full step, as Algorithm 1);
      σ rises per member above 1.1 max|λ| (λ the LQ costates) and so that the step is a
      descent direction (Nocedal & Wright, eq. 18.36); it never falls.
@@ -216,16 +216,34 @@ class _Iteration:
         return Xn, Un, Fn, Jn, dsn, dmn, mu, sigma, status, lq.G
 
     def _search(self, prob, X, U, dX, dU, phi, slope, sigma, alphas, ok, F, J, dsum, dmax):
-        """Every α at once: the largest one with sufficient merit decrease (line search) or
-        α = 1 when finite (full step).  Returns the new iterate and which members moved."""
+        """The first α of ``alphas`` with sufficient merit decrease (line search) or α = 1
+        when finite (full step): alphas[0] for every member, then all the others at once in
+        one batch for the members it failed.  Returns the new iterate and who moved."""
+        old = (X, U, F, J, dsum, dmax)
+        picked, accepted = self._try(prob, X, U, dX, dU, phi, slope, sigma, alphas[:1], ok)
+        out = [torch.where(_rows_mask(accepted, c), c, o) for c, o in zip(picked, old,
+                                                                          strict=True)]
+        retry = (~accepted & ok).nonzero().squeeze(1)
+        if len(alphas) > 1 and retry.numel() > 0:
+            sub = _rows(retry, X, U, dX, dU, phi, slope, sigma, ok)
+            p2, acc2 = self._try(prob.select(retry), *sub[:7], alphas[1:], sub[7])
+            win = retry[acc2]
+            for whole, part in zip(out, p2, strict=True):
+                whole[win] = part[acc2]
+            accepted = accepted.clone()
+            accepted[win] = True
+        return (*out, accepted)
+
+    def _try(self, prob, X, U, dX, dU, phi, slope, sigma, alphas, ok):
+        """Candidates X + α δX, U + α δU for every α in one batched evaluation; per member
+        the first acceptable one: ((X, U, F, J, Σ|d|, max|d|) picked, accepted (B,))."""
         s = self.s
         Bn = X.shape[0]
         a = torch.tensor(alphas, dtype=X.dtype, device=X.device)
         na = a.numel()
         Xc = (X.unsqueeze(0) + a[:, None, None, None] * dX.unsqueeze(0)).flatten(0, 1)
         Uc = (U.unsqueeze(0) + a[:, None, None, None] * dU.unsqueeze(0)).flatten(0, 1)
-        rep = _Problem(prob.dyn, prob.cost) if na == 1 else prob.select(
-            torch.arange(Bn, device=X.device).repeat(na))
+        rep = prob if na == 1 else prob.select(torch.arange(Bn, device=X.device).repeat(na))
         Fc = rep.step_all(Xc, Uc)
         Jc, dsc, dmc = _merit_terms(rep.cost, Xc, Uc, Fc)
         good = finite_rows(Xc, Fc, Jc).reshape(na, Bn) & ok.unsqueeze(0)
@@ -235,12 +253,12 @@ class _Iteration:
         accepted = good.any(0)
         first = torch.where(good, torch.arange(na, device=X.device)[:, None], na).amin(0)
         pick = first.clamp(max=na - 1) * Bn + torch.arange(Bn, device=X.device)
-        out = []
-        for cand, old in ((Xc, X), (Uc, U), (Fc, F), (Jc, J), (dsc, dsum), (dmc, dmax)):
-            c = cand.index_select(0, pick)
-            keep = accepted.reshape(-1, *([1] * (c.ndim - 1)))
-            out.append(torch.where(keep, c, old))
-        return (*out, accepted)
+        picked = tuple(c.index_select(0, pick) for c in (Xc, Uc, Fc, Jc, dsc, dmc))
+        return picked, accepted
+
+
+def _rows_mask(mask: Tensor, like: Tensor) -> Tensor:
+    return mask.reshape(-1, *([1] * (like.ndim - 1)))
 
 
 def _quad(V: Tensor, M: Tensor) -> Tensor:
