@@ -33,23 +33,30 @@ class ParallelLQSolution:
 
 def _combine(first, then):
     """Särkkä & García-Fernández (2023), Lemma 8: the element of steps i→k from i→j, j→k.
-    Elements (A, b, C, η, J) of the conditional value function
-    V(x_i | x_k) = max_λ ½ x_iᵀJ x_i − x_iᵀη + λᵀ(x_k − A x_i − b) − ½ λᵀC λ."""
-    A1, b1, C1, e1, J1 = first
-    A2, b2, C2, e2, J2 = then
-    n = A1.shape[-1]
-    M = torch.eye(n, dtype=A1.dtype, device=A1.device) + C1 @ J2  # I + C_ij J_jk
-    lu, piv = torch.linalg.lu_factor(M)
-    Y = torch.linalg.lu_solve(lu, piv, torch.cat([A1, (b1 + _mv(C1, e2)).unsqueeze(-1), C1],
-                                                 dim=-1))
-    Z = torch.linalg.lu_solve(lu, piv, torch.cat([J2 @ A1, (e2 - _mv(J2, b1)).unsqueeze(-1)],
-                                                 dim=-1), adjoint=True)  # (I + J_jk C_ij)⁻¹
-    A = A2 @ Y[..., :n]
-    b = _mv(A2, Y[..., n]) + b2
-    C = A2 @ Y[..., n + 1:] @ A2.mT + C2
-    e = _mv(A1.mT, Z[..., n]) + e1
-    J = A1.mT @ Z[..., :n] + J1
-    return A, b, 0.5 * (C + C.mT), e, 0.5 * (J + J.mT)
+    An element is the conditional value function
+    V(x_i | x_k) = max_λ ½ x_iᵀJ x_i − x_iᵀη + λᵀ(x_k − A x_i − b) − ½ λᵀC λ, packed as
+    P = [A | b | C | η | J] (..., n, 3n+2) so that the scan slices one tensor per level."""
+    (P1,), (P2,) = first, then
+    n = P1.shape[-2]
+    A1, b1, C1, e1, J1 = _unpack(P1)
+    A2, b2, C2, e2, J2 = _unpack(P2)
+    eye = torch.eye(n, dtype=P1.dtype, device=P1.device)
+    Minv = torch.linalg.inv_ex(eye + C1 @ J2)[0]  # (I + C_ij J_jk)⁻¹
+    T = A2 @ Minv
+    Ab = T @ torch.cat([A1, b1 + C1 @ e2], dim=-1)  # [A2 M⁻¹ A1 | A2 M⁻¹ (b1 + C1 η2)]
+    C = T @ C1 @ A2.mT + C2
+    W = (Minv @ A1).mT  # A1ᵀ (I + J_jk C_ij)⁻¹
+    Je = W @ torch.cat([J2 @ A1, e2 - J2 @ b1], dim=-1)
+    J = Je[..., :n] + J1
+    return (torch.cat([Ab[..., :n], Ab[..., n:] + b2, 0.5 * (C + C.mT), Je[..., n:] + e1,
+                       0.5 * (J + J.mT)], dim=-1),)
+
+
+def _unpack(P: Tensor) -> tuple[Tensor, ...]:
+    """[A | b | C | η | J] -> A, b, C, η, J with b, η as (..., n, 1) columns."""
+    n = P.shape[-2]
+    return (P[..., :n], P[..., n:n + 1], P[..., n + 1:2 * n + 1], P[..., 2 * n + 1:2 * n + 2],
+            P[..., 2 * n + 2:])
 
 
 def _mv(M: Tensor, v: Tensor) -> Tensor:
@@ -65,17 +72,18 @@ def _per_step(M: Tensor, Bn: int, steps: int) -> Tensor:
 def value_functions(A, Bu, d, Q, R, Qf, q, r, qN) -> tuple[Tensor, Tensor]:
     """S (B, N+1, n, n), s (B, N+1, n) of the LQ problem above, by one reverse scan."""
     Bn, N, n, m = Bu.shape
-    Rs = _per_step(R, Bn, N)
-    RinvBr = torch.linalg.solve(Rs, torch.cat([Bu.mT, r.unsqueeze(-1)], dim=-1))
+    RinvBr = _solve_positive_definite(R if R.ndim == 2 else R.unsqueeze(1),
+                                      torch.cat([Bu.mT, r.unsqueeze(-1)], dim=-1))[0]
     # δu = v − R⁻¹ r: ½ vᵀRv, dynamics δx⁺ = A δx + B v + (d − B R⁻¹ r)
     C = Bu @ RinvBr[..., :n]
     b = d - _mv(Bu, RinvBr[..., n])
-    zeros = A.new_zeros(Bn, 1, n, n)
-    elems = (torch.cat([A, zeros], 1), torch.cat([b, A.new_zeros(Bn, 1, n)], 1),
-             torch.cat([0.5 * (C + C.mT), zeros], 1), torch.cat([-q, -qN.unsqueeze(1)], 1),
-             torch.cat([_per_step(Q, Bn, N), _per_step(Qf, Bn, 1)], 1))
-    _, _, _, eta, S = associative_scan(_combine, elems, dim=1, reverse=True)
-    return S, -eta
+    zeros = A.new_zeros(Bn, 1, n, 2 * n + 1)
+    steps = torch.cat([A, b.unsqueeze(-1), 0.5 * (C + C.mT), -q.unsqueeze(-1),
+                       _per_step(Q, Bn, N)], dim=-1)
+    last = torch.cat([zeros, -qN[:, None, :, None], _per_step(Qf, Bn, 1)], dim=-1)
+    (P,) = associative_scan(_combine, (torch.cat([steps, last], dim=1),), dim=1, reverse=True)
+    _, _, _, eta, S = _unpack(P)
+    return S, -eta.squeeze(-1)
 
 
 def solve_lq(A, Bu, d, Q, R, Qf, q, r, qN) -> ParallelLQSolution:

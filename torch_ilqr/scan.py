@@ -73,9 +73,12 @@ def _scan(combine: Combine, elems: Elems, dim: int) -> Elems:
 
 
 def _compose_affine(first: Elems, then: Elems) -> Elems:
-    M1, c1 = first
-    M2, c2 = then
-    return M2 @ M1, (M2 @ c1.unsqueeze(-1)).squeeze(-1) + c2
+    """[M | c] (..., n, n+1) packed: then ∘ first = [M2 M1 | M2 c1 + c2]."""
+    (P1,), (P2,) = first, then
+    n = P1.shape[-2]
+    out = P2[..., :n] @ P1
+    out[..., n] += P2[..., n]
+    return (out,)
 
 
 def affine_scan(M: Tensor, c: Tensor, z0: Tensor) -> Tensor:
@@ -84,6 +87,7 @@ def affine_scan(M: Tensor, c: Tensor, z0: Tensor) -> Tensor:
     if M.ndim != 4 or c.shape != M.shape[:-1] or z0.shape != (M.shape[0], M.shape[-1]):
         raise ValueError(f"M must be (B, N, n, n), c (B, N, n), z0 (B, n); got "
                          f"{tuple(M.shape)}, {tuple(c.shape)}, {tuple(z0.shape)}")
-    Mp, cp = associative_scan(_compose_affine, (M, c), dim=1)
-    Z = (Mp @ z0[:, None, :, None]).squeeze(-1) + cp
+    (P,) = associative_scan(_compose_affine, (torch.cat([M, c.unsqueeze(-1)], dim=-1),), dim=1)
+    n = M.shape[-1]
+    Z = (P[..., :n] @ z0[:, None, :, None]).squeeze(-1) + P[..., n]
     return torch.cat([z0.unsqueeze(1), Z], dim=1)
