@@ -9,7 +9,7 @@ defaults:
 
 seed: 0
 dtype: float64
-threads: 0
+threads: 1  # intra-op threads per job (0: library default); see docs/time_parallel.md
 
 hydra:
   run:

@@ -8,10 +8,11 @@ closed by the iterations.  Per iteration:
   2. the LQ subproblem with defects solved by associative scans (``parallel_lqr.solve_lq``):
      O(log N) sequential depth;
   3. X + α δX, U + α δU for α = 1, then every other step size α in one batched evaluation
-     for the members it failed; the largest α that decreases the merit φ = J + σ Σ_k ‖d_k‖₁ by at least ``armijo`` times its directional
-     derivative is taken (line_search=False: the full step, as Algorithm 1);
-     σ rises per member above 1.1 max|λ| (λ the LQ costates) and so that the step is a
-     descent direction (Nocedal & Wright, eq. 18.36); it never falls.
+     for the members it failed; the largest α that decreases the merit
+     φ = J + σ Σ_k ‖d_k‖₁ by at least ``armijo`` times its directional derivative is taken
+     (line_search=False: the full step, as Algorithm 1).  σ rises per member above
+     1.1 max|λ| (λ the LQ costates) and so that the step is a descent direction (Nocedal &
+     Wright, eq. 18.36); it never falls.
 A member has converged when |J_old − J| <= tol |J_old| with both iterates' defects below
 ``defect_tol`` (1 + max|X|), or when no step decreases φ while the model predicts a decrease
 below tol |J| at negligible defects; statuses are those of ``torch_ilqr.result.Status``.

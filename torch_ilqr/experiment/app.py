@@ -18,6 +18,7 @@ from omegaconf import DictConfig
 
 from torch_ilqr.experiment.config import register_configs
 from torch_ilqr.experiment.outputs import save_results
+from torch_ilqr.experiment.threads import apply_threads
 
 log = logging.getLogger("torch_ilqr.experiments")
 register_configs()
@@ -33,8 +34,7 @@ def setup(cfg: DictConfig) -> torch.dtype:
     if cfg.dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {cfg.dtype!r}")
     torch.set_default_dtype(DTYPES[cfg.dtype])
-    if cfg.threads > 0:
-        torch.set_num_threads(cfg.threads)
+    apply_threads(cfg.threads)
     return DTYPES[cfg.dtype]
 
 

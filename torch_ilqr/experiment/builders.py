@@ -67,7 +67,8 @@ def make_solver(problem, solver_cfg: DictConfig, logger=None, **overrides) -> ti
     """``ti.ILQR`` from the solver group; ``overrides`` replace single options."""
     options = dict(tol=solver_cfg.tol, max_iter=solver_cfg.max_iter,
                    line_search=solver_cfg.line_search, regularization=solver_cfg.regularization,
-                   progress=solver_cfg.progress and sys.stderr.isatty())
+                   progress=solver_cfg.progress and sys.stderr.isatty(),
+                   time_parallel=bool(solver_cfg.get("time_parallel", False)))
     options.update(overrides)
     return ti.ILQR(dynamics_for(problem, solver_cfg), problem.cost, logger=logger, **options)
 

@@ -25,6 +25,7 @@ from typing import Any
 from omegaconf import MISSING
 
 from torch_ilqr import problems, systems
+from torch_ilqr.experiment.threads import DEFAULT_THREADS
 
 
 # -- system group: schemas derived from the problem factories ------------------------------------
@@ -86,6 +87,7 @@ class SolverConfig:
     start_scale: float = 0.1     # their standard deviation
     linearization: str = "consistent"  # or "thesis" (ablation: A = I + dt f_x, B_k = B)
     progress: bool = True
+    time_parallel: bool = False  # multiple shooting + associative scans (docs/time_parallel.md)
 
 
 @dataclass
@@ -202,7 +204,7 @@ class JobConfig:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     seed: int = 0
     dtype: str = "float64"
-    threads: int = 0             # torch.set_num_threads when > 0
+    threads: int = DEFAULT_THREADS  # intra-op threads per job; 0: library default
 
 
 @dataclass
