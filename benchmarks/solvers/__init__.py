@@ -17,6 +17,8 @@ import numpy as np
 SOLVERS: dict[str, tuple[str, dict]] = {
     "torch_ilqr": ("benchmarks.solvers.torch_ilqr_solver", {"line_search": True}),
     "torch_ilqr_thesis": ("benchmarks.solvers.torch_ilqr_solver", {"line_search": False}),
+    "torch_ilqr_parallel": ("benchmarks.solvers.torch_ilqr_solver",
+                            {"line_search": True, "time_parallel": True}),
     "mpc.pytorch": ("benchmarks.solvers.mpc_solver", {}),
     "crocoddyl": ("benchmarks.solvers.crocoddyl_solver", {}),
 }

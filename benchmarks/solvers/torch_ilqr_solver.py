@@ -4,7 +4,8 @@ Dynamics: ``ti.discretize(system, dt, "euler")`` of ``InvertedPendulum`` or
 ``QuadraticSystem(A, G (n, n, n) dense, B)``, both with analytic Jacobians; cost
 ``QuadraticCost(Q, R, Qf)`` with the problem's matrices as they are (same convention).
 Options: tol (relative cost change, default 1e-10), max_iter (1000), line_search,
-device ("cpu"/"cuda"), memory_budget (bytes; chunked solves).
+device ("cpu"/"cuda"), memory_budget (bytes; chunked solves), time_parallel (multiple
+shooting with associative scans, ``torch_ilqr_parallel``).
 """
 
 from __future__ import annotations
@@ -46,7 +47,8 @@ def build(problem: Problem, device: str = "cpu"):
 
 class TorchILQR(Runner):
     def __init__(self, problem: Problem, x0: np.ndarray, *, line_search: bool, tol: float = 1e-10,
-                 max_iter: int = 1000, device: str = "cpu", memory_budget: float | None = None):
+                 max_iter: int = 1000, device: str = "cpu", memory_budget: float | None = None,
+                 time_parallel: bool = False):
         import torch
 
         import torch_ilqr as ti
@@ -58,12 +60,14 @@ class TorchILQR(Runner):
                               dtype=torch.float64, device=device)
         self.line_search, self.tol, self.max_iter = line_search, tol, max_iter
         self.memory_budget = memory_budget
+        self.time_parallel = time_parallel
 
     def settings(self) -> str:
         return (f"ILQR(tol={self.tol:g} rel. cost change, max_iter={self.max_iter}, "
                 f"line_search={self.line_search}"
                 + ("" if self.memory_budget is None
                    else f", memory_budget={self.memory_budget / 2**30:g} GiB")
+                + (", time_parallel=True" if self.time_parallel else "")
                 + f"), analytic Jacobians, {self.device}")
 
     def solve(self, max_iter: int | None = None) -> Outcome:
@@ -73,7 +77,8 @@ class TorchILQR(Runner):
             torch.cuda.reset_peak_memory_stats()
         solver = self.ti.ILQR(self.dyn, self.cost, tol=self.tol,
                               max_iter=max_iter or self.max_iter, line_search=self.line_search,
-                              memory_budget=self.memory_budget)
+                              memory_budget=self.memory_budget,
+                              time_parallel=self.time_parallel)
         res = solver.solve(self.x0, self.U0)
         if cuda:
             torch.cuda.synchronize()
