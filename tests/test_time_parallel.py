@@ -148,14 +148,17 @@ def test_burgers_backward_euler_reaches_the_sequential_optimum(model):
     _assert_same_optimum(seq, par)
 
 
-def test_constant_initial_trajectory_reaches_the_same_optimum():
+def test_rollout_and_constant_initial_trajectories_reach_the_same_optimum():
     _, rom = tiny_burgers(3)
     dyn, cost, x0, U0 = rom.dynamics, rom.cost, rom.x0, rom.zero_controls()
     seq = ti.ILQR(dyn, cost, tol=1e-10).solve(x0, U0)
-    par = ti.ILQR(dyn, cost, tol=1e-10,
-                  time_parallel=ti.TimeParallel(init="constant")).solve(x0, U0)
+    par = ti.ILQR(dyn, cost, tol=1e-10, time_parallel=True).solve(x0, U0)
     assert float(par.cost_history[0]) != float(seq.cost_history[0])  # infeasible start
     _assert_same_optimum(seq, par)
+    rolled = ti.ILQR(dyn, cost, tol=1e-10,
+                     time_parallel=ti.TimeParallel(init="rollout")).solve(x0, U0)
+    assert float(rolled.cost_history[0]) == float(seq.cost_history[0])
+    _assert_same_optimum(seq, rolled)
 
 
 def test_batch_equals_separate_solves_and_per_member_convergence():

@@ -41,13 +41,14 @@ INITS = ("rollout", "constant")
 class TimeParallel:
     """Options of the time-parallel mode: ``ILQR(..., time_parallel=TimeParallel(...))``.
 
-    init: the first state trajectory, "rollout" (simulate U0 from x0: one sequential pass
-      before the iterations, so the first iterate is the sequential solver's) or "constant"
-      (X_k = x0 for all k; nothing sequential at all).
+    init: the first state trajectory, "constant" (X_k = x0 for all k: nothing sequential at
+      all; cost_history[0] is then the cost of that infeasible trajectory) or "rollout"
+      (simulate U0 from x0: one sequential pass before the iterations, so the first iterate
+      is the sequential solver's; ~5x slower for backward Euler on the r = 5 Burgers ROM).
     defect_tol: relative defect bound for convergence (None: max(1e-10, 100 eps)).
     """
 
-    init: str = "rollout"
+    init: str = "constant"
     defect_tol: float | None = None
 
     def __post_init__(self):

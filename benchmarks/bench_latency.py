@@ -1,0 +1,119 @@
+"""Single-problem latency: the sequential and the time-parallel iLQR side by side (issue 13).
+
+Cases (float64, ``ILQR(tol=1e-10, line_search=True)``, from zero controls unless noted):
+  pendulum        N = 100, explicit Euler, batch 1
+  pendulum_b1024  the same, batch 1024 (x0 + 0.01 N(0, I)), time per problem
+  rom5            Burgers BT ROM r = 5 of the n = 101 model, N = 500, backward Euler, batch 1
+  mpc_rom5        one MPC re-solve on that ROM, H = 50: from x_1 of the H = 50 plan, warm-started
+                  with the plan shifted by one step
+  fom101          the n = 101 Burgers model itself, N = 500, backward Euler, batch 1
+Each cell: one warm-up solve, then the median of ``--repeats`` timed solves (one only when a
+solve takes longer than ``--long-seconds``).  Run with OMP_NUM_THREADS=1 on a quiet machine:
+
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py
+    python benchmarks/bench_latency.py --cases pendulum rom5 --device cuda
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import os
+import statistics
+import time
+
+import torch
+
+import torch_ilqr as ti
+
+CASES = ("pendulum", "pendulum_b1024", "rom5", "mpc_rom5", "fom101")
+MODES = {"sequential": False, "time-parallel": True}
+
+
+@functools.cache
+def _burgers(horizon: int):
+    fom = ti.problems.burgers(n=101, horizon=horizon)
+    return fom, ti.problems.reduce(fom, ti.problems.balance(fom, order=5))
+
+
+def case(name: str, device: str):
+    """(dynamics, cost, x0, U0, batch) of a case, on ``device``."""
+    if name.startswith("pendulum"):
+        p = ti.problems.pendulum()
+        batch = 1024 if name.endswith("b1024") else 1
+        g = torch.Generator().manual_seed(0)
+        x0 = p.x0 if batch == 1 else p.x0 + 0.01 * torch.randn(batch, 2, generator=g)
+        U0 = p.zero_controls()
+    elif name == "fom101":
+        p, _ = _burgers(500)
+        x0, U0, batch = p.x0, p.zero_controls(), 1
+    elif name == "rom5":
+        _, p = _burgers(500)
+        x0, U0, batch = p.x0, p.zero_controls(), 1
+    else:  # mpc_rom5: the re-solve after one applied step
+        _, p = _burgers(50)
+        plan = ti.ILQR(p.dynamics, p.cost, tol=1e-10, line_search=True).solve(
+            p.x0, p.zero_controls())
+        x0, U0, batch = plan.X[1], torch.cat([plan.U[1:], plan.U[-1:]]), 1
+    return (p.dynamics.to(device), p.cost.to(device), x0.to(device), U0.to(device), batch)
+
+
+def measure(name: str, parallel: bool, repeats: int, long_seconds: float, device: str) -> dict:
+    dyn, cost, x0, U0, batch = case(name, device)
+    solver = ti.ILQR(dyn, cost, tol=1e-10, line_search=True, time_parallel=parallel)
+
+    def run():
+        t = time.perf_counter()
+        res = solver.solve(x0, U0)
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        return res, time.perf_counter() - t
+
+    res, first = run()  # warm-up (timed only to decide on repeats)
+    times = []
+    for _ in range(repeats if first < long_seconds else 1):
+        res, t = run()
+        times.append(t)
+    return {"time": statistics.median(times), "batch": batch, "res": res}
+
+
+def _fmt(t: float) -> str:
+    return f"{t * 1e3:.3g} ms" if t < 1 else f"{t:.2f} s"
+
+
+def main(argv=None) -> list[dict]:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
+    ap.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES))
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--long-seconds", type=float, default=20.0)
+    ap.add_argument("--device", default="cpu")
+    args = ap.parse_args(argv)
+    torch.set_default_dtype(torch.float64)
+    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(f"{os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} "
+          f"intra-op threads, device {args.device}; load average at the start {load}\n")
+    print("| case | mode | iterations | cost | rel. gap to sequential | status | time per "
+          "problem |")
+    print("|---|---|---|---|---|---|---|")
+    rows = []
+    for name in args.cases:
+        ref = None
+        for mode in args.modes:
+            m = measure(name, MODES[mode], args.repeats, args.long_seconds, args.device)
+            res = m["res"]
+            J = res.cost.double().cpu()
+            ref = J if ref is None else ref
+            gap = float(((J - ref).abs() / ref.abs()).max())
+            its = res.iterations.reshape(-1).double()
+            statuses = sorted({s.name.lower() for s in res.statuses()})
+            rows.append({"case": name, "mode": mode, "time": m["time"] / m["batch"], "gap": gap})
+            print(f"| {name} | {mode} | {float(its.median()):.0f} | {float(J.mean()):.10g} | "
+                  f"{gap:.1e} | {','.join(statuses)} | {_fmt(m['time'] / m['batch'])} |",
+                  flush=True)
+    print(f"\nload average at the end {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
