@@ -135,6 +135,9 @@ def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logg
     if logger is not None:
         logger.on_iteration(0, J, {"active": Bt, "mu": mu})
     step = _Iteration(ilqr, dtol)
+    from torch_ilqr.solver import _progress_bar  # solver imports this module
+
+    bar = _progress_bar(ilqr.max_iter, progress)
     for it in range(1, ilqr.max_iter + 1):
         idx = (status == int(Status.RUNNING)).nonzero().squeeze(1)
         if idx.numel() == 0:
@@ -153,6 +156,11 @@ def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logg
         history.append(J.clone())
         if logger is not None:
             logger.on_iteration(it, J, {"active": idx.numel(), "mu": mu})
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(J_min=float(J.min()), active=int(idx.numel()))
+    if bar is not None:
+        bar.close()
     status[status == int(Status.RUNNING)] = int(Status.MAX_ITER)
     result = ILQRResult(
         X=X, U=U, cost=J, iterations=iters, converged=status == int(Status.CONVERGED),
