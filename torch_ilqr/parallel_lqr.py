@@ -55,8 +55,7 @@ def _combine(first, then):
 def _unpack(P: Tensor) -> tuple[Tensor, ...]:
     """[A | b | C | η | J] -> A, b, C, η, J with b, η as (..., n, 1) columns."""
     n = P.shape[-2]
-    return (P[..., :n], P[..., n:n + 1], P[..., n + 1:2 * n + 1], P[..., 2 * n + 1:2 * n + 2],
-            P[..., 2 * n + 2:])
+    return P.split((n, 1, n, 1, n), dim=-1)  # one dispatch for the five views
 
 
 def _mv(M: Tensor, v: Tensor) -> Tensor:
