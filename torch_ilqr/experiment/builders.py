@@ -72,7 +72,8 @@ def make_solver(problem, solver_cfg: DictConfig, logger=None, **overrides) -> ti
     tty = sys.stderr.isatty()
     options = dict(tol=solver_cfg.tol, max_iter=solver_cfg.max_iter,
                    line_search=solver_cfg.line_search, regularization=solver_cfg.regularization,
-                   progress=solver_cfg.progress and tty)
+                   progress=solver_cfg.progress and tty,
+                   time_parallel=bool(solver_cfg.get("time_parallel", False)))
     options.update(overrides)
     if solver_cfg.progress and not tty and overrides.get("progress", True):
         logger = FanOut(logger, IterationLines(getattr(logger, "prefix", "iLQR")))
