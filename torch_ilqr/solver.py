@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from torch_ilqr import implicit
 from torch_ilqr._linalg import matvec
 from torch_ilqr._validation import batch_inputs
 from torch_ilqr.cost import QuadraticCost
@@ -158,14 +159,23 @@ class ILQR(nn.Module):
         return batch.x0, batch.U0, batch.unbatched
 
     # -- the algorithm ---------------------------------------------------------------------
-    @torch.no_grad()
     def solve(self, x0, U0, *, logger=None, progress: bool | None = None) -> ILQRResult:
         """Solve from x0 (n,) or (B, n) with initial controls U0 (N, m) or (B, N, m).
 
         With ``memory_budget`` (bytes) a batch whose per-iteration storage (Jacobians, gains,
         trajectories: about ``bytes_per_member`` each) exceeds it is solved in chunks of
         members, one after the other; results are identical to one batch.
+        When x0 or a cost/dynamics tensor requires grad (and grad mode is on), X, U and cost
+        carry implicit gradients (``torch_ilqr.implicit``, docs/differentiable.md).
         """
+        grad = implicit.needs_grad(self, x0)
+        result, unbatched = self._solve(x0, U0, logger, progress)
+        if grad:
+            result = implicit.attach(self, result, x0)
+        return result.squeeze_batch() if unbatched else result
+
+    @torch.no_grad()
+    def _solve(self, x0, U0, logger, progress) -> tuple[ILQRResult, bool]:
         start = time.perf_counter()
         x0, U, unbatched = self._batch_inputs(x0, U0)
         logger = self.logger if logger is None else logger
@@ -177,7 +187,7 @@ class ILQR(nn.Module):
             result = self._solve_batch(x0, U, self.dynamics, self.cost.like(x0), logger,
                                        progress)
         result = dataclasses.replace(result, wall_time=time.perf_counter() - start)
-        return result.squeeze_batch() if unbatched else result
+        return result, unbatched
 
     def bytes_per_member(self, horizon: int, itemsize: int = 8) -> int:
         """Storage one member needs per iteration: Jacobians, their augmented copy, gains."""

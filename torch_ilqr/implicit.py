@@ -1,0 +1,278 @@
+"""Gradients through an iLQR solution by implicit differentiation of its KKT conditions.
+
+At a converged solution (X, U) with costates λ the Lagrangian
+    ℒ = J(X, U; θ) + Σ_k λ_{k+1}ᵀ (f(x_k, u_k; θ) − x_{k+1}),   x_0 = x0,
+is stationary in (X_{1..N}, U, λ).  For output cotangents (ḡ_X, ḡ_U, ḡ_J) one LQ problem with
+the *exact* Lagrangian Hessian H_k = ∇²_{(x,u)}(l_k + λ_{k+1}ᵀ f) (cost Hessian plus
+costate-weighted second derivatives of the dynamics, one vmapped torch.func call over all
+(member, step) pairs) gives the adjoint w = (w_x, w_u, ν):
+    min Σ_k ½ [w_x; w_u]ᵀ H_k [w_x; w_u] − ḡ_kᵀ [w_x; w_u] + ½ w_xNᵀ 2Q_f w_xN − ḡ_XNᵀ w_xN
+    s.t. w_x{k+1} = A_k w_xk + B_k w_uk,  w_x0 = 0,
+solved by one Riccati sweep batched over members.  Then θ̄ = −∂_θ (wᵀ ∇_z ℒ) + ḡ_J ∂_θ ℒ
+(one double-backward autograd call over all steps); x0 has a closed form.  The Gauss–Newton
+model iLQR iterates with (no second derivatives of f) would give wrong gradients for
+nonlinear dynamics.  See docs/differentiable.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import torch
+from torch import Tensor
+
+from torch_ilqr._sparse import SparseMatrix, to_dense
+from torch_ilqr.lqr import Jacobians, _backward, augment, augmented_riccati_step
+from torch_ilqr.result import ILQRResult, Status
+
+NONCONVERGED = ("nan", "zero")
+
+
+# -- which inputs carry gradients ------------------------------------------------------------
+def grad_inputs(solver) -> list[Tensor]:
+    """Tensors of the solver's cost and dynamics (parameters and buffers) that require grad."""
+    seen, out = set(), []
+    for mod in (solver.cost, solver.dynamics):
+        for t in list(mod.parameters()) + list(mod.buffers()):
+            if t.requires_grad and id(t) not in seen:
+                seen.add(id(t))
+                out.append(t)
+    return out
+
+
+def needs_grad(solver, x0) -> bool:
+    """True when grad mode is on and x0 or any model tensor requires grad."""
+    if not torch.is_grad_enabled():
+        return False
+    return bool(isinstance(x0, Tensor) and x0.requires_grad) or bool(grad_inputs(solver))
+
+
+# -- the dynamics as a twice-differentiable function at the solution -------------------------
+def step_surrogate(dynamics, X: Tensor, U: Tensor, A: Tensor):
+    """φ(x, u) (B, N, n) equal to the step at (X, U) with exact first and second derivatives.
+
+    Explicit maps are their own ``step``.  Backward Euler (a Newton solve, not differentiable
+    twice by autograd) is replaced by two chord steps y ← y − A* r(y) from y* = X_{k+1}, with
+    r(y) = y − x − dt f(y, u) and A* = dx⁺/dx = (I − dt f_y)⁻¹ at the solution: each step
+    multiplies the error by O(ε), so the result is y(x, u) + O(ε³).
+    """
+    if getattr(dynamics, "method", None) != "backward_euler":
+        return dynamics.step
+    if dynamics._descriptor() is not None:
+        raise NotImplementedError("gradients through a sparse descriptor system's backward "
+                                  "Euler step are not supported; use sparse=False (dense)")
+    Y, f, dt = X[:, 1:].detach(), dynamics.system, dynamics.dt
+    Ad = A.detach()
+
+    def phi(x: Tensor, u: Tensor) -> Tensor:
+        y = Y
+        for _ in range(2):
+            r = y - x - dt * f(y, u)
+            y = y - (Ad @ r.unsqueeze(-1)).squeeze(-1)
+        return y
+    return phi
+
+
+def lagrangian_hessian(phi, cost, X: Tensor, U: Tensor, lam: Tensor) -> Tensor:
+    """H_k (B, N, n+m, n+m) = ∇²_{(x,u)} (l_k + λ_{k+1}ᵀ φ) at every (member, step) pair.
+
+    The dynamics term is one ``torch.func`` call: a vmap over the n+m basis directions of
+    jvp(grad(Σ λ·φ)), each direction applied to all pairs at once (pairs are independent), so
+    per-member models that read their member from the leading dim work as they are.
+    """
+    B, N, m = U.shape
+    n = X.shape[-1]
+    Xk, Uk, lam = X[:, :N].detach(), U.detach(), lam.detach()
+
+    def g(x, u):
+        return (lam * phi(x, u)).sum()
+
+    grad_g = torch.func.grad(g, argnums=(0, 1))
+
+    def column(e):
+        ex = e[:n].expand(B, N, n)
+        eu = e[n:].expand(B, N, m)
+        hx, hu = torch.func.jvp(grad_g, (Xk, Uk), (ex, eu))[1]
+        return torch.cat([hx, hu], dim=-1)
+
+    eye = torch.eye(n + m, dtype=X.dtype, device=X.device)
+    H = torch.func.vmap(column)(eye).permute(1, 2, 3, 0)  # (B, N, n+m, j)
+    H = 0.5 * (H + H.mT)
+    Q, R = _dense(cost.Q), _dense(cost.R)
+    H[..., :n, :n] += 2.0 * (Q.unsqueeze(1) if Q.ndim == 3 else Q)
+    H[..., n:, n:] += 2.0 * (R.unsqueeze(1) if R.ndim == 3 else R)
+    return H
+
+
+def _dense(M) -> Tensor:
+    return to_dense(M) if isinstance(M, SparseMatrix) else M.detach()
+
+
+def costates(cost, X: Tensor, U: Tensor, A: Tensor, Bu: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """λ_1..λ_N (B, N, n), λ_0 (B, n) and the control-stationarity residual (B, N, m)
+    ∇_u l_k + B_kᵀ λ_{k+1} (zero at an exact optimum)."""
+    qx, ru, sN = (2.0 * t.detach() for t in cost.gradients(X, U))
+    N = U.shape[1]
+    lam = [None] * N
+    lam_next = sN
+    for k in reversed(range(N)):
+        lam[k] = lam_next
+        lam_next = qx[:, k] + (A[:, k].mT @ lam_next.unsqueeze(-1)).squeeze(-1)
+    lam = torch.stack(lam, dim=1)
+    residual = ru + (Bu.mT @ lam.unsqueeze(-1)).squeeze(-1)
+    return lam, lam_next, residual
+
+
+def adjoint_lq(H: Tensor, HN: Tensor, A: Tensor, Bu: Tensor, gX: Tensor, gU: Tensor):
+    """Solve the adjoint LQ problem (module docstring), batched over members.
+
+    H (B, N, n+m, n+m), HN (B, n, n) or (n, n), A (B, N, n, n), Bu (B, N, n, m),
+    gX (B, N+1, n), gU (B, N, m).  Returns w_x (B, N+1, n) (w_x0 = 0), w_u (B, N, m),
+    ν (B, N, n) (ν[:, k] = ν_{k+1}) and ok (B,) (every Q_uu positive definite: the second-order
+    sufficient condition held).
+    """
+    Bn, N, m = gU.shape
+    n = gX.shape[-1]
+    S = gX.new_zeros(Bn, 1 + n, 1 + n)
+    S[:, 0, 1:] = -gX[:, N]
+    S[:, 1:, 0] = -gX[:, N]
+    S[:, 1:, 1:] = HN
+    L = torch.nn.functional.pad(H, (1, 0, 1, 0))
+    g = torch.cat([gX[:, :N], gU], dim=-1)
+    L[..., 0, 1:] = -g
+    L[..., 1:, 0] = -g
+    F = augment(A, Bu)
+    gains = [None] * N
+    ok = torch.ones(Bn, dtype=torch.bool, device=gX.device)
+    for k in reversed(range(N)):
+        st = augmented_riccati_step(S, F[:, k], L[:, k])
+        gains[k], S = st.G, st.S
+        ok &= st.ok
+    wx = [gX.new_zeros(Bn, n)]
+    wu = []
+    for k in range(N):
+        G = gains[k]
+        u = G[..., 0] + (G[..., 1:] @ wx[-1].unsqueeze(-1)).squeeze(-1)
+        wu.append(u)
+        wx.append((A[:, k] @ wx[-1].unsqueeze(-1) + Bu[:, k] @ u.unsqueeze(-1)).squeeze(-1))
+    wx, wu = torch.stack(wx, 1), torch.stack(wu, 1)
+    nu = [None] * N
+    nxt = (HN @ wx[:, N].unsqueeze(-1)).squeeze(-1) - gX[:, N]
+    for k in reversed(range(N)):
+        nu[k] = nxt
+        z = torch.cat([wx[:, k], wu[:, k]], dim=-1)
+        nxt = ((H[:, k, :n] @ z.unsqueeze(-1)).squeeze(-1) - gX[:, k]
+               + (A[:, k].mT @ nxt.unsqueeze(-1)).squeeze(-1))
+    return wx, wu, torch.stack(nu, 1), ok
+
+
+# -- the autograd node ------------------------------------------------------------------------
+class _Solution(torch.autograd.Function):
+    """Outputs X, U, J of a converged solve; backward is the implicit VJP."""
+
+    @staticmethod
+    def forward(ctx, state, x0, *params):
+        ctx.state = state
+        r = state["result"]
+        return r.X.clone(), r.U.clone(), r.cost.clone()
+
+    @staticmethod
+    def backward(ctx, gX, gU, gJ):
+        state = ctx.state
+        solver, r = state["solver"], state["result"]
+        X, U = r.X, r.U
+        gX = torch.zeros_like(X) if gX is None else gX
+        gU = torch.zeros_like(U) if gU is None else gU
+        gJ = torch.zeros_like(r.cost) if gJ is None else gJ
+        gx0, gparams = implicit_vjp(solver, state["x0"], X, U, r.status, gX, gU, gJ,
+                                    state["params"], solver_policy(solver))
+        return (None, gx0, *gparams)
+
+
+def solver_policy(solver) -> str:
+    """What members that did not converge get: ``solver.grad_nonconverged`` ("nan" default)."""
+    policy = getattr(solver, "grad_nonconverged", "nan")
+    if policy not in NONCONVERGED:
+        raise ValueError(f"grad_nonconverged must be one of {NONCONVERGED}, got {policy!r}")
+    return policy
+
+
+def implicit_vjp(solver, x0: Tensor, X: Tensor, U: Tensor, status: Tensor, gX: Tensor,
+                 gU: Tensor, gJ: Tensor, params: list[Tensor], policy: str = "nan"):
+    """(x0̄ (B, n), [θ̄ for θ in params]) for output cotangents gX, gU, gJ at a solution."""
+    dyn, cost = solver.dynamics, solver.cost.like(X)
+    N = U.shape[1]
+    with torch.no_grad():
+        A, Bu = dyn.linearize(X, U)
+        lam, lam0, _ = costates(cost, X, U, A, Bu)
+        phi = step_surrogate(dyn, X, U, A)
+        H = lagrangian_hessian(phi, cost, X, U, lam)
+        HN = 2.0 * _dense(cost.Qf)
+        wx, wu, nu, ok = adjoint_lq(H, HN, A, Bu, gX.detach(), gU.detach())
+        bad = (status != int(Status.CONVERGED)) | ~ok
+        if bool(bad.any()):
+            warnings.warn(f"implicit gradients: {int(bad.sum())} member(s) did not converge "
+                          f"(or their adjoint LQ was not positive definite); they get "
+                          f"{'NaN' if policy == 'nan' else 'zero'} gradients", stacklevel=3)
+            fill = float("nan") if policy == "nan" else 0.0
+            wx, wu, nu, gJ, gX0, lam0 = (_mask(t, bad, fill) for t in
+                                         (wx, wu, nu, gJ.detach(), gX[:, 0].detach(), lam0))
+        else:
+            gX0, gJ = gX[:, 0].detach(), gJ.detach()
+        n = X.shape[-1]
+        Hxu0 = H[:, 0, :n, n:]
+        gx0 = gX0 - (Hxu0 @ wu[:, 0].unsqueeze(-1)).squeeze(-1) \
+            - (A[:, 0].mT @ nu[:, 0].unsqueeze(-1)).squeeze(-1) + gJ[:, None] * lam0
+    if not params:
+        return gx0, []
+    with torch.enable_grad():
+        Xin = X[:, :N].detach().requires_grad_(True)
+        Uin = U.detach().requires_grad_(True)
+        Xfull = torch.cat([Xin, X[:, N:].detach()], dim=1)
+        F = phi(Xin, Uin)
+        h = cost.running(Xin, Uin).sum() + (lam * F).sum()
+        hx, hu = torch.autograd.grad(h, (Xin, Uin), create_graph=True)
+        _, _, sN = cost.gradients(Xfull, Uin)
+        T = ((hx * wx[:, :N]).sum((-1, -2)) + (hu * wu).sum((-1, -2))
+             + (nu * F).sum((-1, -2)) + 2.0 * (sN * wx[:, N]).sum(-1))
+        lagr = cost.evaluate(Xfull, Uin) + (lam * F).sum((-1, -2))
+        total = (gJ * lagr - T).sum()
+        grads = torch.autograd.grad(total, params, allow_unused=True)
+    return gx0, [torch.zeros_like(p) if g is None else g for p, g in zip(params, grads)]
+
+
+def _mask(t: Tensor, bad: Tensor, fill: float) -> Tensor:
+    shape = (-1,) + (1,) * (t.ndim - 1)
+    return torch.where(bad.reshape(shape), torch.full_like(t, fill), t)
+
+
+def attach(solver, result: ILQRResult, x0: Tensor) -> ILQRResult:
+    """``result`` (batched) with X, U, cost carrying implicit gradients w.r.t. x0 (batched
+    (B, n) or shared (n,)) and the model tensors that require grad."""
+    Bn = result.X.shape[0]
+    params = grad_inputs(solver)
+    x0b = x0.expand(Bn, -1) if x0.ndim == 1 else x0
+    state = {"solver": solver, "result": result, "x0": x0b.detach(), "params": params}
+    X, U, J = _Solution.apply(state, x0b, *params)
+    return dataclasses.replace(result, X=X, U=U, cost=J)
+
+
+# -- unrolled gradients, for comparison -------------------------------------------------------
+def unrolled(solver, x0: Tensor, U: Tensor, iterations: int) -> tuple[Tensor, Tensor, Tensor]:
+    """X, U, J after ``iterations`` full iLQR steps from U (B, N, m) with autograd recording
+    every one (Gauss–Newton backward pass, Algorithm 1 without line search).
+
+    Start from a detached converged U to differentiate through the last k iterations, or from
+    the initial guess to unroll the whole solve.  x0 (B, n).
+    """
+    from torch_ilqr.solver import _forward
+
+    dyn, cost = solver.dynamics, solver.cost.like(x0)
+    U = U.detach()
+    X = dyn.rollout(x0, U)
+    for _ in range(int(iterations)):
+        jac = Jacobians(*dyn.linearize(X, U))
+        bw = _backward(jac, X, U, cost, None)
+        X, U = _forward(dyn, X, U, bw.G, 1.0, None)
+    return X, U, cost.evaluate(X, U)
