@@ -191,6 +191,22 @@ class LargeScaleConfig:
     sample_ms: float = 10.0      # interval of the RSS sampling thread of each phase
 
 
+@dataclass
+class LearnConfig:
+    """Recover system.viscosity and system.input_weight from ROM-optimal trajectories."""
+
+    order: int = 5               # ROM order (BT basis of the model at the initial guess)
+    members: int = 4             # observed trajectories, x0_b = (1 + spread ξ_b) x0
+    spread: float = 0.3
+    init_viscosity_factor: float = 2.0     # ν0 / ν*
+    init_input_weight_factor: float = 0.3  # ρ0 / ρ*
+    optimizer: str = "lbfgs"     # or "adam"; on (log ν, log ρ)
+    steps: int = 15              # optimizer steps (L-BFGS: one iteration each)
+    lr: float = 0.05             # Adam's
+    tol: float = 1.0e-12         # iLQR tolerance of every solve (gradients need a tight one)
+    max_iter: int = 200
+
+
 # -- root schemas, one per app --------------------------------------------------------------------
 @dataclass
 class JobConfig:
@@ -242,10 +258,15 @@ class LargeScaleJobConfig(JobConfig):
     large_scale: LargeScaleConfig = field(default_factory=LargeScaleConfig)
 
 
+@dataclass
+class LearnJobConfig(JobConfig):
+    learn: LearnConfig = field(default_factory=LearnConfig)
+
+
 APP_SCHEMAS = {"low_dimensional": JobConfig, "thesis_burgers": ThesisBurgersConfig,
                "feedback": FeedbackJobConfig, "robustness": RobustnessJobConfig,
                "coarse_to_fine": CoarseToFineJobConfig, "scaling": ScalingJobConfig,
-               "large_scale": LargeScaleJobConfig}
+               "large_scale": LargeScaleJobConfig, "learn": LearnJobConfig}
 
 
 def register_configs() -> None:
