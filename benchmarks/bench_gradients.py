@@ -6,7 +6,8 @@ B = 1 and 1024, and a Burgers ROM: BT of torch_ilqr's FE Burgers model (n = 101,
 ν = 0.01) at r = 5, N = 100, dt = 0.01, J = Σ ½(x_rᵀ Q_r x_r + u ᵀ u) + ½ x_rNᵀ Q_r x_rN.
 Loss: Σ w ⊙ U (fixed random w); gradients w.r.t. x0 (B, n) and a scale s on R (R = s R_0).
 Columns: forward (solve with the autograd hook), backward, their ratio, the no-grad solve
-time, and each method's gradient w.r.t. x0 relative to the implicit one.
+time, each method's gradient w.r.t. x0 relative to the implicit one, and how far mpc.pytorch's
+solution is from torch_ilqr's.
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 ../bench-venv/bin/python -m benchmarks.bench_gradients
 """
@@ -33,7 +34,9 @@ def rom_problem(horizon: int = 100) -> bp.Problem:
                    horizon=horizon, method="euler", input_weight=1.0, sparse=False)
     rom = tp.reduce(p, tp.balance(p, "bt", order=5))
     s, c = rom.system, rom.cost
-    arr = (lambda t: t.detach().numpy().copy())
+    def arr(t):
+        return t.detach().numpy().copy()
+
     return bp.Problem("burgers_rom5", bp.QuadraticModel(arr(s.A), arr(s.G.dense()), arr(s.B)),
                       arr(rom.x0), 0.01, horizon, 0.5 * arr(c.Q), 0.5 * arr(c.R),
                       0.5 * arr(c.Qf))
@@ -75,7 +78,7 @@ def run_torch_ilqr(problem, x0_np, w, tol):
     ugrads, t_ubwd = _timed(lambda: torch.autograd.grad((Uu * w).sum(), (x0, s)))
     ok = bool(res.ok().all())
     return dict(fwd=t_fwd, bwd=t_bwd, plain=t_plain, iters=iters, ok=ok, g=grads,
-                ufwd=t_ufwd, ubwd=t_ubwd, ug=ugrads)
+                ufwd=t_ufwd, ubwd=t_ubwd, ug=ugrads, U=res.U.detach())
 
 
 def run_mpc(problem, x0_np, w, eps=1e-8, max_iter=500):
@@ -101,7 +104,7 @@ def run_mpc(problem, x0_np, w, eps=1e-8, max_iter=500):
 
     U, t_fwd = _timed(forward)
     grads, t_bwd = _timed(lambda: torch.autograd.grad((U * w).sum(), (x0, s)))
-    return dict(fwd=t_fwd, bwd=t_bwd, g=grads)
+    return dict(fwd=t_fwd, bwd=t_bwd, g=grads, U=U.detach())
 
 
 def fd_check(problem, x0_np, w, g_x0, h=1e-5):
@@ -139,8 +142,8 @@ def main(argv=None):
     fd_errors = []
     print("| problem | B | iters | ok | no-grad solve s | fwd s | bwd s | bwd/fwd | unrolled "
           "fwd+bwd s | implicit speed-up | ‖g_unr−g‖/‖g‖ | mpc fwd s | mpc bwd s | "
-          "‖g_mpc−g‖/‖g‖ |")
-    print("|" + "---|" * 14)
+          "‖g_mpc−g‖/‖g‖ | ‖U_mpc−U‖/‖U‖ |")
+    print("|" + "---|" * 15)
     for name in args.problems:
         problem = makers[name]()
         for B in args.batches:
@@ -157,12 +160,12 @@ def main(argv=None):
             if have_mpc:
                 mres = _best([run_mpc(problem, x0, w) for _ in range(args.repeats)])
                 row += [f"{mres['fwd']:.3f}", f"{mres['bwd']:.3f}",
-                        f"{_rel(mres['g'][0], r['g'][0]):.1e}"]
+                        f"{_rel(mres['g'][0], r['g'][0]):.1e}", f"{_rel(mres['U'], r['U']):.1e}"]
                 if B == 1:
                     fd_errors.append((name, fd_check(problem, x0, w, r["g"][0]),
                                       fd_check(problem, x0, w, mres["g"][0])))
             else:
-                row += ["n/a"] * 3
+                row += ["n/a"] * 4
             print("| " + " | ".join(str(v) for v in row) + " |", flush=True)
     for name, e_imp, e_mpc in fd_errors:
         print(f"{name}, B = 1: d/dx0 along a random direction vs central differences of "

@@ -49,7 +49,7 @@ def check_fd(solver, x0, U0, tensors, h=1e-5, rtol=1e-7, seed=0):
     grads = torch.autograd.grad(_loss(res, w), leaves)
     g = torch.Generator().manual_seed(seed + 1)
     errors = []
-    for t, gt in zip(leaves, grads):
+    for t, gt in zip(leaves, grads, strict=True):
         d = torch.randn(t.shape, generator=g, dtype=t.dtype)
         if t.ndim == 2 and any(t is b for b in solver.cost.buffers()):
             d = d + d.mT  # cost weights are symmetric: the solver reads only that part
@@ -205,7 +205,7 @@ def test_float32_matches_float64():
     res = ti.ILQR(p.dynamics, cost32, tol=1e-6, line_search=True).solve(
         x32, p.zero_controls().float())
     g32 = torch.autograd.grad(res.cost, (x32, p.system.mass))
-    for a, b in zip(g32, g64):
+    for a, b in zip(g32, g64, strict=True):
         assert a.dtype == torch.float32
         torch.testing.assert_close(a.double(), b, rtol=1e-3, atol=1e-4)
 

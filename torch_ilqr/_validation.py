@@ -53,6 +53,7 @@ def check_psd(M: Tensor, name: str, *, strict: bool, rtol: float = 1e-10) -> Non
     """Square, symmetric and positive (semi)definite, up to a relative tolerance."""
     if M.ndim != 2 or M.shape[0] != M.shape[1]:
         raise ValueError(f"{name} must be a square matrix, got shape {tuple(M.shape)}")
+    M = M.detach()  # a check: no graph (the weight may require grad)
     check_finite(M, name)
     _symmetric(M, name, rtol)
     eig = torch.linalg.eigvalsh(0.5 * (M + M.mT).double())
