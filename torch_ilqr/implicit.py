@@ -239,7 +239,8 @@ def implicit_vjp(solver, x0: Tensor, X: Tensor, U: Tensor, status: Tensor, gX: T
         lagr = cost.evaluate(Xfull, Uin) + (lam * F).sum((-1, -2))
         total = (gJ * lagr - T).sum()
         grads = torch.autograd.grad(total, params, allow_unused=True)
-    return gx0, [torch.zeros_like(p) if g is None else g for p, g in zip(params, grads, strict=True)]
+    return gx0, [torch.zeros_like(p) if g is None else g
+                 for p, g in zip(params, grads, strict=True)]
 
 
 def _mask(t: Tensor, bad: Tensor, fill: float) -> Tensor:
