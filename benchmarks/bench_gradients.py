@@ -81,7 +81,7 @@ def run_torch_ilqr(problem, x0_np, w, tol):
                 ufwd=t_ufwd, ubwd=t_ubwd, ug=ugrads, U=res.U.detach())
 
 
-def run_mpc(problem, x0_np, w, eps=1e-8, max_iter=500):
+def run_mpc(problem, x0_np, w, eps=1e-8, max_iter=200):
     from mpc import mpc
     from mpc.mpc import QuadCost
 
@@ -136,14 +136,16 @@ def main(argv=None):
     ap.add_argument("--no-mpc", action="store_true")
     ap.add_argument("--tol", type=float, default=1e-12)
     ap.add_argument("--repeats", type=int, default=3, help="timings: best of this many")
+    ap.add_argument("--mpc-repeats", type=int, default=1,
+                    help="mpc.pytorch runs (~2 min per solve at B = 1024 here)")
     args = ap.parse_args(argv)
     have_mpc = not args.no_mpc and mpc_solver.available() is None
     makers = {"pendulum": bp.pendulum, "burgers_rom5": rom_problem}
     fd_errors = []
     print("| problem | B | iters | ok | no-grad solve s | fwd s | bwd s | bwd/fwd | unrolled "
-          "fwd+bwd s | implicit speed-up | ‖g_unr−g‖/‖g‖ | mpc fwd s | mpc bwd s | "
-          "‖g_mpc−g‖/‖g‖ | ‖U_mpc−U‖/‖U‖ |")
-    print("|" + "---|" * 15)
+          "fwd s | unrolled bwd s | speed-up fwd+bwd | speed-up bwd | ‖g_unr−g‖/‖g‖ | "
+          "mpc fwd s | mpc bwd s | ‖g_mpc−g‖/‖g‖ | ‖U_mpc−U‖/‖U‖ |")
+    print("|" + "---|" * 17)
     for name in args.problems:
         problem = makers[name]()
         for B in args.batches:
@@ -154,11 +156,12 @@ def main(argv=None):
             r = _best([run_torch_ilqr(problem, x0, w, args.tol) for _ in range(args.repeats)])
             unr = r["ufwd"] + r["ubwd"]
             row = [name, B, r["iters"], r["ok"], f"{r['plain']:.3f}", f"{r['fwd']:.3f}",
-                   f"{r['bwd']:.3f}", f"{r['bwd'] / r['fwd']:.2f}", f"{unr:.3f}",
-                   f"{unr / (r['fwd'] + r['bwd']):.1f}x",
+                   f"{r['bwd']:.3f}", f"{r['bwd'] / r['fwd']:.2f}", f"{r['ufwd']:.3f}",
+                   f"{r['ubwd']:.3f}", f"{unr / (r['fwd'] + r['bwd']):.1f}x",
+                   f"{r['ubwd'] / r['bwd']:.1f}x",
                    f"{_rel(r['ug'][0], r['g'][0]):.1e}"]
             if have_mpc:
-                mres = _best([run_mpc(problem, x0, w) for _ in range(args.repeats)])
+                mres = _best([run_mpc(problem, x0, w) for _ in range(args.mpc_repeats)])
                 row += [f"{mres['fwd']:.3f}", f"{mres['bwd']:.3f}",
                         f"{_rel(mres['g'][0], r['g'][0]):.1e}", f"{_rel(mres['U'], r['U']):.1e}"]
                 if B == 1:

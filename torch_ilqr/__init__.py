@@ -1,6 +1,6 @@
 """torch_ilqr: batched iterative LQR with balanced-truncation model reduction."""
 
-from torch_ilqr import disturbances, problems, reduction, systems
+from torch_ilqr import disturbances, implicit, problems, reduction, systems
 from torch_ilqr.coarse_to_fine import CoarseToFineResult, coarse_to_fine, interpolate_controls
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics, discretize
@@ -30,6 +30,7 @@ __all__ = [
     "discretize",
     "disturbances",
     "forward_pass",
+    "implicit",
     "lqr",
     "multistart",
     "problems",
