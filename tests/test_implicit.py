@@ -255,3 +255,19 @@ def test_unrolled_tends_to_implicit():
         _, U, _ = implicit.unrolled(solver, x0, res.U, k)
         errs.append(float((torch.autograd.grad(U.sum(), x0)[0] - g_imp).norm()))
     assert errs[1] < 1e-6 * float(g_imp.norm()) < errs[0]
+
+
+@pytest.mark.slow
+def test_per_member_model_viscosity_batch():
+    """A per-member model (ViscosityBatch reads its member from the leading dim): FD of the
+    factors, and the Lagrangian Hessian's vmap over directions keeps members apart."""
+    rom = _rom()
+    s = rom.system
+    from torch_ilqr.systems.viscosity import ViscosityBatch
+
+    batch = ViscosityBatch(ti.systems.QuadraticSystem(s.A.detach(), s.G.G3.detach(),
+                                                      s.B.detach()), torch.tensor([0.8, 1.3]))
+    batch.factors.requires_grad_(True)
+    dyn = ti.discretize(batch, rom.dt, "rk4")
+    x0 = torch.stack([rom.x0, 0.5 * rom.x0])
+    check_fd(ti.ILQR(dyn, rom.cost, **TOL), x0, rom.zero_controls(), [batch.factors])
