@@ -15,6 +15,7 @@ from torch import Tensor
 
 from torch_ilqr._sparse import to_dense
 from torch_ilqr._validation import as_tensor, check_psd
+from torch_ilqr.box_qp import box_qp, free_solve
 from torch_ilqr.cost import QuadraticCost
 
 
@@ -121,8 +122,8 @@ class AugmentedStep:
     ok: Tensor  # (...) bool, Q_uu (+ shift) positive definite
 
 
-def augmented_riccati_step(S: Tensor, F: Tensor, L: Tensor, mu: Tensor | None = None
-                           ) -> AugmentedStep:
+def augmented_riccati_step(S: Tensor, F: Tensor, L: Tensor, mu: Tensor | None = None,
+                           box: tuple[Tensor, Tensor] | None = None) -> AugmentedStep:
     """The step of ``riccati_step`` in homogeneous coordinates [1; δx; δu].
 
     S (..., 1+n, 1+n) the augmented value matrix at k+1, F = augment(A_k, B_k), L =
@@ -130,12 +131,16 @@ def augmented_riccati_step(S: Tensor, F: Tensor, L: Tensor, mu: Tensor | None = 
     Q_x, Q_u, Q_xx, Q_ux, Q_uu at once, the gains are one solve and S_k one product:
     S_k = H_x̃x̃ + H_ux̃ᵀ [k | K].  The top-left entry c accumulates the model's predicted
     change: c_k − c_{k+1} = 2 kᵀQ_u + kᵀQ_uu k (μ = 0: kᵀQ_u).
+    ``box`` = (lower, upper) (..., m) bounds on δu: k solves the box QP (``box_qp``) and K's
+    rows of the clamped controls are zero (Tassa, Mansard & Todorov 2014).
     """
     n1 = S.shape[-1]
     H = F.mT @ (S @ F) + L
     Quu = H[..., n1:, n1:]
     rhs = H[..., n1:, :n1]  # [Q_u | Q_ux]
     Quu_reg = Quu if mu is None else levenberg_marquardt_shift(Quu, mu)
+    if box is not None:
+        return _boxed_step(H, Quu, Quu_reg, rhs, box)
     G, ok = _solve_positive_definite(Quu_reg, rhs)
     G = -G
     if mu is None:  # exact minimizer: K̃ᵀ Q_uu K̃ = −K̃ᵀ H_ux̃
@@ -143,6 +148,16 @@ def augmented_riccati_step(S: Tensor, F: Tensor, L: Tensor, mu: Tensor | None = 
     else:  # consistent with the shifted gains (Tassa, Erez & Todorov 2012, eq. 11)
         S_new = H[..., :n1, :n1] + G.mT @ (Quu @ G + rhs) + rhs.mT @ G
     return AugmentedStep(0.5 * (S_new + S_new.mT), G, rhs[..., 0], ok)
+
+
+def _boxed_step(H: Tensor, Quu: Tensor, Quu_reg: Tensor, rhs: Tensor, box) -> AugmentedStep:
+    """The bounded step: k from the box QP, K on the free controls, S of that policy."""
+    n1 = H.shape[-1] - Quu.shape[-1]
+    qp = box_qp(Quu_reg, rhs[..., 0], box[0], box[1])
+    K, ok = free_solve(Quu_reg, qp.free, rhs[..., 1:])
+    G = torch.cat([qp.x.unsqueeze(-1), -K], dim=-1)
+    S_new = H[..., :n1, :n1] + G.mT @ (Quu @ G + rhs) + rhs.mT @ G
+    return AugmentedStep(0.5 * (S_new + S_new.mT), G, rhs[..., 0], qp.ok & ok)
 
 
 # -- the iLQR backward pass: the Riccati step swept over a trajectory ----------------------
@@ -205,27 +220,25 @@ def backward_pass(
     return _backward(Jacobians(A, Bu), X, U, cost, mu)
 
 
-def _backward(F: Jacobians, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tensor | None):
+def _backward(F: Jacobians, X: Tensor, U: Tensor, cost, mu: Tensor | None, box=None):
+    """The sweep; ``box`` a ``ControlBounds`` (B, N, m) or None (unbounded, the fast path).
+
+    A cost with a ``quadratize(X, U)`` method (``AutodiffCost``) gives per-step stage models
+    (B, N, 1+n+m, 1+n+m) and the terminal (B, 1+n, 1+n); a ``QuadraticCost`` its closed form.
+    """
     if mu is not None and not bool(mu.any()):
         mu = None  # the unshifted step is the same step, with half the work
-    Bn, N, m = U.shape
-    n = X.shape[-1]
-    qx, ru, sN = cost.gradients(X, U)
-    g = torch.cat([qx, ru], dim=-1)
-    L = stage_cost_matrix(to_dense(cost.Q), cost.R)  # a sparse weight: dense here (n small)
-    if L.ndim == 3:
-        L = L.unsqueeze(1)  # per-member (B, 1, ·, ·) against the steps
-    if F.small:
-        Ls = stage_matrices(L, g).unbind(1)
+    N = U.shape[1]
+    if hasattr(cost, "quadratize"):
+        Ls, S = cost.quadratize(X, U)
+        Ls = Ls.unbind(1)
     else:
-        Ls = [stage_matrices(L[:, 0] if L.ndim == 4 else L, g[:, t]) for t in range(N)]
-    S = X.new_zeros(Bn, 1 + n, 1 + n)
-    S[:, 0, 1:] = sN
-    S[:, 1:, 0] = sN
-    S[:, 1:, 1:] = to_dense(cost.Qf)
+        Ls, S = _quadratic_models(cost, X, U, F.small)
+    lo, hi = box.deltas(U) if box is not None else (None, None)
     steps = [None] * N
     for t in reversed(range(N)):
-        steps[t] = augmented_riccati_step(S, F[t], Ls[t], mu)
+        steps[t] = augmented_riccati_step(S, F[t], Ls[t], mu,
+                                          None if box is None else (lo[t], hi[t]))
         S = steps[t].S
     G = torch.stack([st.G for st in steps], dim=1)
     Qu = torch.stack([st.Qu for st in steps], dim=1)
@@ -234,6 +247,27 @@ def _backward(F: Jacobians, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tenso
     d2 = S[:, 0, 0] - 2.0 * d1  # c_0 = Σ (2 kᵀQ_u + kᵀQ_uu k)
     finite = finite_rows(G) & torch.isfinite(d1 + d2)
     return BackwardPass(G, d1, d2, ok & finite, finite)
+
+
+def _quadratic_models(cost: QuadraticCost, X: Tensor, U: Tensor, small: bool):
+    """A QuadraticCost's stage models per step (shared matrices, gradients in row 0) and its
+    terminal value matrix [[0, s_Nᵀ], [s_N, Q_f]] (B, 1+n, 1+n)."""
+    Bn, N, _ = U.shape
+    n = X.shape[-1]
+    qx, ru, sN = cost.gradients(X, U)
+    g = torch.cat([qx, ru], dim=-1)
+    L = stage_cost_matrix(to_dense(cost.Q), cost.R)  # a sparse weight: dense here (n small)
+    if L.ndim == 3:
+        L = L.unsqueeze(1)  # per-member (B, 1, ·, ·) against the steps
+    if small:
+        Ls = stage_matrices(L, g).unbind(1)
+    else:
+        Ls = [stage_matrices(L[:, 0] if L.ndim == 4 else L, g[:, t]) for t in range(N)]
+    S = X.new_zeros(Bn, 1 + n, 1 + n)
+    S[:, 0, 1:] = sN
+    S[:, 1:, 0] = sN
+    S[:, 1:, 1:] = to_dense(cost.Qf)
+    return Ls, S
 
 
 def finite_rows(*tensors: Tensor) -> Tensor:

@@ -18,6 +18,7 @@ from torch import Tensor, nn
 
 from torch_ilqr._linalg import matvec
 from torch_ilqr._validation import batch_inputs
+from torch_ilqr.bounds import ControlBounds, check_bounds
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
 from torch_ilqr.lqr import Jacobians, _backward, finite_rows
@@ -39,8 +40,9 @@ def forward_pass(
     return _forward(dynamics, X, U, torch.cat([k.unsqueeze(-1), K], dim=-1), alpha, F)
 
 
-def _forward(dynamics, X: Tensor, U: Tensor, G: Tensor, alpha, F: Jacobians | None):
-    """u_t = U_t + G_t [α; x_t − X_t], G = [k | K] (B, N, m, 1+n)."""
+def _forward(dynamics, X: Tensor, U: Tensor, G: Tensor, alpha, F: Jacobians | None,
+             box: ControlBounds | None = None):
+    """u_t = U_t + G_t [α; x_t − X_t], G = [k | K] (B, N, m, 1+n), clamped to ``box``."""
     Bn, N = U.shape[:2]
     a = alpha[:, None] if isinstance(alpha, Tensor) else X.new_full((Bn, 1), float(alpha))
     predict = F is not None and dynamics.accepts_guess
@@ -52,6 +54,8 @@ def _forward(dynamics, X: Tensor, U: Tensor, G: Tensor, alpha, F: Jacobians | No
     for t in range(N):
         z = torch.cat([a, x - Xs[t]], dim=-1)  # [α; δx]
         u = Us[t] + matvec(Gs[t], z)
+        if box is not None:
+            u = box.clamp(u, t)
         if predict:  # x_{t+1} ≈ X_{t+1} + [A_t B_t] [δx; δu]
             Pt = P[t] if P is not None else F.Bu[:, t] @ Gs[t] + torch.cat(
                 [torch.zeros_like(Xs[t]).unsqueeze(-1), As[t]], dim=-1)
@@ -86,6 +90,11 @@ class ILQR(nn.Module):
     least ``armijo`` times the model's expected decrease (so a cost increase is never
     accepted), and a Levenberg–Marquardt shift on Q_uu (relative to tr Q_uu / m) rises by
     ``reg_factor`` after a failed step and falls after a successful one.
+
+    ``u_lower``, ``u_upper`` (scalars or tensors broadcastable to (B, N, m); ±inf unbounded)
+    bound the controls: the backward pass solves a box QP per step (box-DDP, Tassa, Mansard
+    & Todorov 2014), the clamped controls get zero feedback, and the forward pass clamps.
+    U0 must satisfy the bounds (a feasible start).  No bounds: the unbounded code path.
     """
 
     def __init__(
@@ -105,6 +114,8 @@ class ILQR(nn.Module):
         logger=None,
         progress: bool = False,
         memory_budget: float | None = None,
+        u_lower=None,
+        u_upper=None,
     ):
         super().__init__()
         for attr in ("state_dim", "control_dim", "step", "linearize"):
@@ -142,6 +153,7 @@ class ILQR(nn.Module):
         if memory_budget is not None and not memory_budget > 0:
             raise ValueError(f"memory_budget must be > 0 bytes or None, got {memory_budget}")
         self.memory_budget = memory_budget
+        self.bounds = check_bounds(u_lower, u_upper)  # (lower, upper) or None
 
     def extra_repr(self) -> str:
         return (f"tol={self.tol}, max_iter={self.max_iter}, line_search={self.line_search}, "
@@ -170,12 +182,13 @@ class ILQR(nn.Module):
         x0, U, unbatched = self._batch_inputs(x0, U0)
         logger = self.logger if logger is None else logger
         progress = self.progress if progress is None else progress
+        box = ControlBounds.resolve(self.bounds, U)
         chunk = self.chunk_size(U.shape[1], x0.element_size())
         if chunk < x0.shape[0]:
-            result = self._solve_in_chunks(x0, U, chunk, logger, progress)
+            result = self._solve_in_chunks(x0, U, chunk, logger, progress, box)
         else:
             result = self._solve_batch(x0, U, self.dynamics, self.cost.like(x0), logger,
-                                       progress)
+                                       progress, box)
         result = dataclasses.replace(result, wall_time=time.perf_counter() - start)
         return result.squeeze_batch() if unbatched else result
 
@@ -190,12 +203,13 @@ class ILQR(nn.Module):
             return 2**62
         return max(1, int(self.memory_budget // self.bytes_per_member(horizon, itemsize)))
 
-    def _solve_in_chunks(self, x0, U, chunk, logger, progress) -> ILQRResult:
+    def _solve_in_chunks(self, x0, U, chunk, logger, progress, box=None) -> ILQRResult:
         parts = []
         for lo in range(0, x0.shape[0], chunk):
             idx = torch.arange(lo, min(lo + chunk, x0.shape[0]), device=x0.device)
             dyn, cost = self.dynamics.select(idx), self.cost.like(x0).select(idx)
-            parts.append(self._solve_batch(x0[idx], U[idx], dyn, cost, logger, progress))
+            parts.append(self._solve_batch(x0[idx], U[idx], dyn, cost, logger, progress,
+                                           None if box is None else box.select(idx)))
         rows = max(p.cost_history.shape[0] for p in parts)
         history = torch.cat([torch.cat([p.cost_history, p.cost_history[-1:].expand(
             rows - p.cost_history.shape[0], -1)]) for p in parts], dim=1)
@@ -204,7 +218,7 @@ class ILQR(nn.Module):
                   if f.name not in ("cost_history", "wall_time")}
         return ILQRResult(**merged, cost_history=history)
 
-    def _solve_batch(self, x0, U, dyn, cost, logger, progress) -> ILQRResult:
+    def _solve_batch(self, x0, U, dyn, cost, logger, progress, box=None) -> ILQRResult:
         start = time.perf_counter()
         Bt = x0.shape[0]
         X = dyn.rollout(x0, U)
@@ -225,13 +239,15 @@ class ILQR(nn.Module):
             full = idx.numel() == Bt
             Xa, Ua, Ja, mua = (X, U, J, mu) if full else _rows(idx, X, U, J, mu)
             dyn_a, cost_a = (dyn, cost) if full else (dyn.select(idx), cost.select(idx))
+            box_a = box if full or box is None else box.select(idx)
             jac = Jacobians(*dyn_a.linearize(Xa, Ua))
             use_mu = self.line_search or self.regularization > 0
-            bw = _backward(jac, Xa, Ua, cost_a, mua if use_mu else None)
+            bw = _backward(jac, Xa, Ua, cost_a, mua if use_mu else None, box_a)
             if self.line_search:
-                Xn, Un, Jn, st, mua = self._line_search(dyn_a, cost_a, Xa, Ua, Ja, bw, mua, jac)
+                Xn, Un, Jn, st, mua = self._line_search(dyn_a, cost_a, Xa, Ua, Ja, bw, mua, jac,
+                                                        box_a)
             else:
-                Xn, Un, Jn, st = self._full_step(dyn_a, cost_a, Xa, Ua, Ja, bw, jac)
+                Xn, Un, Jn, st = self._full_step(dyn_a, cost_a, Xa, Ua, Ja, bw, jac, box_a)
             if full:
                 X, U, J, status, mu, G = Xn, Un, Jn, st, mua, bw.G
             else:
@@ -261,9 +277,9 @@ class ILQR(nn.Module):
     def _converged(self, J_old: Tensor, J_new: Tensor) -> Tensor:
         return (J_old - J_new).abs() <= self.tol * J_old.abs()
 
-    def _full_step(self, dyn, cost, X, U, J, bw, jac):
+    def _full_step(self, dyn, cost, X, U, J, bw, jac, box=None):
         """Algorithm 1: accept the full step; a non-finite rollout stops the member."""
-        Xn, Un = _forward(dyn, X, U, bw.G, 1.0, jac)
+        Xn, Un = _forward(dyn, X, U, bw.G, 1.0, jac, box)
         Jn = cost.evaluate(Xn, Un)
         good = finite_rows(Xn, Jn) & bw.ok
         status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
@@ -275,7 +291,7 @@ class ILQR(nn.Module):
         Un = torch.where(g[:, :, None], Un, U)
         return Xn, Un, torch.where(good, Jn, J), status
 
-    def _line_search(self, dyn, cost, X, U, J, bw, mu, jac):
+    def _line_search(self, dyn, cost, X, U, J, bw, mu, jac, box=None):
         """Backtracking per member; then the Levenberg–Marquardt update of mu."""
         Xn, Un, Jn = X.clone(), U.clone(), J.clone()
         accepted = torch.zeros_like(J, dtype=torch.bool)
@@ -288,7 +304,8 @@ class ILQR(nn.Module):
             Xs, Us, Gs, As, Bs = tensors if everyone else _rows(trial, *tensors)
             dyn_t, cost_t = (dyn, cost) if everyone else (dyn.select(trial), cost.select(trial))
             jac_t = jac if everyone else Jacobians(As, Bs)
-            Xt, Ut = _forward(dyn_t, Xs, Us, Gs, alpha, jac_t)
+            box_t = box if everyone or box is None else box.select(trial)
+            Xt, Ut = _forward(dyn_t, Xs, Us, Gs, alpha, jac_t, box_t)
             Jt = cost_t.evaluate(Xt, Ut)
             expected = 2.0 * alpha * bw.d1[trial] + alpha * alpha * bw.d2[trial]
             Jo = J[trial]

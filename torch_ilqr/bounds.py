@@ -1,0 +1,79 @@
+"""Control bounds lower <= u_k <= upper for the solver: checks, per-member selection, clamping.
+
+Shapes: lower, upper broadcastable to (B, N, m) (a scalar, (m,), (N, m), (B, 1, m), ...);
+±inf entries are unbounded.  ``ControlBounds.resolve`` expands them to (B, N, m) for a solve.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from torch_ilqr._validation import as_tensor
+
+
+def check_bounds(lower, upper) -> tuple[Tensor, Tensor] | None:
+    """(lower, upper) as float64 tensors, or None when both are None or entirely infinite.
+
+    Raises ValueError for NaN entries, lower = +inf, upper = −inf, or lower > upper.
+    """
+    if lower is None and upper is None:
+        return None
+    lo = torch.tensor(-float("inf")) if lower is None else as_tensor(lower, "u_lower")
+    hi = torch.tensor(float("inf")) if upper is None else as_tensor(upper, "u_upper", dtype=lo.dtype)
+    for t, name in ((lo, "u_lower"), (hi, "u_upper")):
+        if bool(torch.isnan(t).any()):
+            raise ValueError(f"{name} must not contain NaN (use ±inf for unbounded entries)")
+    if bool((lo == float("inf")).any()) or bool((hi == -float("inf")).any()):
+        raise ValueError("u_lower must be < +inf and u_upper > -inf everywhere")
+    try:
+        lo_b, hi_b = torch.broadcast_tensors(lo, hi)
+    except RuntimeError as exc:
+        raise ValueError(f"u_lower {tuple(lo.shape)} and u_upper {tuple(hi.shape)} must "
+                         "broadcast to (B, N, m)") from exc
+    if bool((lo_b > hi_b).any()):
+        bad = int((lo_b > hi_b).sum())
+        raise ValueError(f"u_lower must be <= u_upper, but {bad} entries have lower > upper")
+    if bool(torch.isinf(lo_b).all()) and bool(torch.isinf(hi_b).all()):
+        return None
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class ControlBounds:
+    """lower, upper (B, N, m) for the members of one solve."""
+
+    lower: Tensor
+    upper: Tensor
+
+    @classmethod
+    def resolve(cls, bounds: tuple[Tensor, Tensor] | None, U: Tensor) -> ControlBounds | None:
+        """Bounds expanded to U's (B, N, m) and dtype; U must satisfy them (a feasible start)."""
+        if bounds is None:
+            return None
+        shape = tuple(U.shape)
+        try:
+            lo, hi = (b.to(dtype=U.dtype, device=U.device).expand(shape) for b in bounds)
+        except RuntimeError as exc:
+            raise ValueError(f"u_lower {tuple(bounds[0].shape)} and u_upper "
+                             f"{tuple(bounds[1].shape)} must broadcast to U's (B, N, m) = "
+                             f"{shape}") from exc
+        outside = (U < lo) | (U > hi)
+        if bool(outside.any()):
+            raise ValueError(f"U0 must satisfy u_lower <= U0 <= u_upper (a feasible start), but "
+                             f"{int(outside.sum())} entries are outside; pass "
+                             "U0.clamp(u_lower, u_upper)")
+        return cls(lo, hi)
+
+    def select(self, idx: Tensor) -> ControlBounds:
+        return ControlBounds(self.lower.index_select(0, idx), self.upper.index_select(0, idx))
+
+    def clamp(self, u: Tensor, t: int) -> Tensor:
+        """u (B, m) clamped to step t's box."""
+        return torch.minimum(torch.maximum(u, self.lower[:, t]), self.upper[:, t])
+
+    def deltas(self, U: Tensor) -> tuple[tuple[Tensor, ...], tuple[Tensor, ...]]:
+        """Per step, the box of δu = u − U_t: (lower − U).unbind(1), (upper − U).unbind(1)."""
+        return (self.lower - U).unbind(1), (self.upper - U).unbind(1)
