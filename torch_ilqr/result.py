@@ -17,6 +17,7 @@ class Status(enum.IntEnum):
     DIVERGED = 2
     LINE_SEARCH_FAILED = 3
     NOT_POSITIVE_DEFINITE = 4
+    CONSTRAINT_VIOLATION = 5
 
     @property
     def message(self) -> str:
@@ -33,6 +34,8 @@ _MESSAGES = {
     "regularization; the iterate may be a non-smooth point or the model is badly scaled",
     Status.NOT_POSITIVE_DEFINITE: "Q_uu = R + BᵀSB was not positive definite; "
     "use line_search=True (it raises the regularization)",
+    Status.CONSTRAINT_VIOLATION: "the augmented Lagrangian loop ended (max_outer or "
+    "penalty_max) with constraints violated by more than constraint_tol",
 }
 
 

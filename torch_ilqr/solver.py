@@ -18,6 +18,7 @@ from torch import Tensor, nn
 
 from torch_ilqr._linalg import matvec
 from torch_ilqr._validation import batch_inputs
+from torch_ilqr.autodiff_cost import AutodiffCost
 from torch_ilqr.bounds import ControlBounds, check_bounds
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
@@ -72,7 +73,8 @@ def _rows(idx: Tensor, *tensors: Tensor) -> tuple[Tensor, ...]:
 
 
 class ILQR(nn.Module):
-    """Iterative LQR on ``dynamics`` for a ``QuadraticCost``, batched over problems.
+    """Iterative LQR on ``dynamics`` for a ``QuadraticCost`` (or an ``AutodiffCost``), batched
+    over problems.
 
     With ``line_search=False`` and ``regularization=0`` this is exactly the thesis's
     Algorithm 1 (eqs. 2.16-2.19): full steps, cost increases accepted, stop when
@@ -121,9 +123,11 @@ class ILQR(nn.Module):
         for attr in ("state_dim", "control_dim", "step", "linearize"):
             if not hasattr(dynamics, attr):
                 raise ValueError(f"dynamics must be a DiscreteDynamics (missing {attr!r})")
-        if not isinstance(cost, QuadraticCost):
-            raise ValueError(f"cost must be a QuadraticCost, got {type(cost).__name__}")
-        if (cost.state_dim, cost.control_dim) != (dynamics.state_dim, dynamics.control_dim):
+        if not isinstance(cost, (QuadraticCost, AutodiffCost)):
+            raise ValueError(f"cost must be a QuadraticCost or an AutodiffCost, got "
+                             f"{type(cost).__name__}")
+        dims = (cost.state_dim, cost.control_dim)
+        if None not in dims and dims != (dynamics.state_dim, dynamics.control_dim):
             raise ValueError(
                 f"cost is for n={cost.state_dim}, m={cost.control_dim} but dynamics has "
                 f"n={dynamics.state_dim}, m={dynamics.control_dim}"
