@@ -1,7 +1,10 @@
 """torch_ilqr: batched iterative LQR with balanced-truncation model reduction."""
 
 from torch_ilqr import disturbances, problems, reduction, systems
+from torch_ilqr.autodiff_cost import AutodiffCost
+from torch_ilqr.box_qp import BoxQPResult, box_qp
 from torch_ilqr.coarse_to_fine import CoarseToFineResult, coarse_to_fine, interpolate_controls
+from torch_ilqr.constrained import ConstrainedILQR, ConstrainedResult
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics, discretize
 from torch_ilqr.lqr import LQRSolution, backward_pass, lqr, riccati_step
@@ -13,6 +16,11 @@ from torch_ilqr.solver import ILQR, forward_pass
 
 __all__ = [
     "ILQR",
+    "AutodiffCost",
+    "BoxQPResult",
+    "ConstrainedILQR",
+    "ConstrainedResult",
+    "box_qp",
     "MPC",
     "AffinePolicy",
     "CoarseToFineResult",

@@ -44,9 +44,9 @@ class AutodiffCost(nn.Module):
     """J(X, U) = terminal_cost(x_N) + Σ_k running_cost(x_k, u_k), exact derivatives by vmap.
 
     ``state_dim`` and ``control_dim`` (optional) are checked against the dynamics.  The solver's
-    backward pass takes ``quadratize``'s stage models; a non-convex ℓ may make Q_uu
-    indefinite: solve with ``line_search=True`` so the Levenberg–Marquardt shift rises until
-    the step is well posed.
+    backward pass takes ``quadratize``'s stage models (exact Hessians); where a stage Hessian
+    is indefinite (a non-convex ℓ or φ) its negative eigenvalues are set to 0, and with
+    ``line_search=True`` the Levenberg–Marquardt shift keeps Q_uu positive definite.
     """
 
     def __init__(self, running_cost, terminal_cost, *, state_dim: int | None = None,
@@ -155,5 +155,18 @@ def _homogeneous(g: Tensor, H: Tensor) -> Tensor:
     M = g.new_zeros(*g.shape[:-1], 1 + d, 1 + d)
     M[..., 0, 1:] = g
     M[..., 1:, 0] = g
-    M[..., 1:, 1:] = 0.5 * (H + H.mT)
+    M[..., 1:, 1:] = _psd(0.5 * (H + H.mT))
     return M
+
+
+def _psd(H: Tensor) -> Tensor:
+    """H with negative eigenvalues set to 0 where it is indefinite (a convex model of a
+    non-convex cost, so the backward pass stays well posed); a PSD H is returned as is."""
+    if H.shape[-1] == 0:
+        return H
+    w, V = torch.linalg.eigh(H)
+    bad = w[..., 0] < -1e-12 * w.abs().amax(-1).clamp(min=1e-300)
+    if not bool(bad.any()):
+        return H
+    clipped = (V * w.clamp(min=0.0).unsqueeze(-2)) @ V.mT
+    return torch.where(bad[..., None, None], clipped, H)

@@ -52,8 +52,8 @@ def box_qp(H: Tensor, g: Tensor, lower: Tensor, upper: Tensor, x0: Tensor | None
            max_backtracks: int = 30) -> BoxQPResult:
     """Solve the box QP for every leading index of H (..., m, m), g (..., m).
 
-    Each iteration fixes the clamped set (entries on a bound whose gradient points out),
-    takes the Newton step on the free entries, and backtracks along the projection onto the
+    Each iteration fixes the clamped set (entries on a bound whose gradient, or else whose
+    Newton step, points out), takes the Newton step on the free entries, and backtracks along the projection onto the
     box (Armijo ``armijo``) until the objective decreases.  It stops when the free entries'
     gradient is below ``tol`` relative to |g| + |H x|.  ``x0`` (default 0) is projected
     onto the box first.  m = 1 is the closed form clamp(−g/H, lower, upper).
@@ -74,15 +74,20 @@ def box_qp(H: Tensor, g: Tensor, lower: Tensor, upper: Tensor, x0: Tensor | None
     for it in range(1, max_iter + 1):
         grad = g + (H @ x.unsqueeze(-1)).squeeze(-1)
         free = ~_clamped(x, grad, lower, upper)
-        scale = g.abs() + (H @ x.abs().unsqueeze(-1)).squeeze(-1) + 1e-300
+        scale = g.abs() + (H.abs() @ x.abs().unsqueeze(-1)).squeeze(-1) + 1e-300
         small = torch.where(free, grad.abs() / scale, torch.zeros_like(grad)).amax(-1) <= tol
         running &= ~small
         if not bool(running.any()):
             break
-        d, pd = free_solve(H, free, -grad.unsqueeze(-1))
+        for _ in range(m):  # entries on a bound that the Newton step leaves: clamp, re-solve
+            d, pd = free_solve(H, free, -grad.unsqueeze(-1))
+            d = d.squeeze(-1)
+            out = free & (((x <= lower) & (d < 0)) | ((x >= upper) & (d > 0)))
+            if not bool(out.any()):
+                break
+            free = free & ~out
         ok &= pd | ~running
         running &= pd
-        d = d.squeeze(-1)
         f0 = _objective(H, g, x)
         step = torch.ones(lead, dtype=g.dtype, device=g.device)
         todo = running.clone()
