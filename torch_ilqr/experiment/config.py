@@ -191,6 +191,15 @@ class LargeScaleConfig:
     sample_ms: float = 10.0      # interval of the RSS sampling thread of each phase
 
 
+@dataclass
+class SaturationConfig:
+    """Actuator saturation (pendulum_torque_limit, burgers_saturation)."""
+
+    u_max: float = 3.0           # pendulum: |u| <= u_max
+    # burgers: u_max = fraction * max|u| of the unbounded ROM control, one batch member each
+    fractions: list[float] = field(default_factory=lambda: [0.75, 0.5, 0.25, 0.1, 0.05])
+
+
 # -- root schemas, one per app --------------------------------------------------------------------
 @dataclass
 class JobConfig:
@@ -242,10 +251,15 @@ class LargeScaleJobConfig(JobConfig):
     large_scale: LargeScaleConfig = field(default_factory=LargeScaleConfig)
 
 
+@dataclass
+class SaturationJobConfig(JobConfig):
+    saturation: SaturationConfig = field(default_factory=SaturationConfig)
+
+
 APP_SCHEMAS = {"low_dimensional": JobConfig, "thesis_burgers": ThesisBurgersConfig,
                "feedback": FeedbackJobConfig, "robustness": RobustnessJobConfig,
                "coarse_to_fine": CoarseToFineJobConfig, "scaling": ScalingJobConfig,
-               "large_scale": LargeScaleJobConfig}
+               "large_scale": LargeScaleJobConfig, "saturation": SaturationJobConfig}
 
 
 def register_configs() -> None:
