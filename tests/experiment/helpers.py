@@ -25,7 +25,9 @@ RUNS = {"burgers": "burgers:run_main", "burgers_hsv": "burgers:run_hsv",
         "burgers_closed_loop": "burgers:run_closed_loop", "pendulum": "lowdim:run_pendulum",
         "two_link_arm": "lowdim:run_two_link_arm", "burgers_feedback": "feedback:run",
         "burgers_robustness": "robustness:run", "coarse_to_fine": "coarse_to_fine:run",
-        "scaling": "scaling.app:run", "large_scale": "large_scale:run"}
+        "scaling": "scaling.app:run", "large_scale": "large_scale:run",
+        "pendulum_torque_limit": "saturation:run_pendulum",
+        "burgers_saturation": "saturation:run_burgers"}
 
 
 def compose_app(name, overrides=()):
