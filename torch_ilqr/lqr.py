@@ -8,6 +8,7 @@ S_k, v_k live on); gains do not depend on that scale.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -151,13 +152,20 @@ def augmented_riccati_step(S: Tensor, F: Tensor, L: Tensor, mu: Tensor | None = 
 
 
 def _boxed_step(H: Tensor, Quu: Tensor, Quu_reg: Tensor, rhs: Tensor, box) -> AugmentedStep:
-    """The bounded step: k from the box QP, K on the free controls, S of that policy."""
+    """The bounded step: k from the box QP, K on the free controls, S of that policy
+    (S = H_x̃x̃ + Gᵀ Q_uu G + Gᵀ H_ux̃ + H_ux̃ᵀ G, symmetric part of H_x̃x̃ + Gᵀ (Q_uu G + 2 H_ux̃))."""
     n1 = H.shape[-1] - Quu.shape[-1]
     qp = box_qp(Quu_reg, rhs[..., 0], box[0], box[1])
-    K, ok = free_solve(Quu_reg, qp.free, rhs[..., 1:])
-    G = torch.cat([qp.x.unsqueeze(-1), -K], dim=-1)
-    S_new = H[..., :n1, :n1] + G.mT @ (Quu @ G + rhs) + rhs.mT @ G
-    return AugmentedStep(0.5 * (S_new + S_new.mT), G, rhs[..., 0], qp.ok & ok)
+    if Quu.shape[-1] == 1:  # scalar control: no factorization, products are broadcasts
+        K = torch.where(qp.free.unsqueeze(-1), rhs[..., 1:] / Quu_reg, 0.0)
+        G = torch.cat([qp.x.unsqueeze(-1), -K], dim=-1)
+        S_new = H[..., :n1, :n1] + G.mT * (Quu * G + 2.0 * rhs)
+    else:
+        K, ok = free_solve(Quu_reg, qp.free, rhs[..., 1:])
+        G = torch.cat([qp.x.unsqueeze(-1), -K], dim=-1)
+        S_new = H[..., :n1, :n1] + G.mT @ (Quu @ G + 2.0 * rhs)
+        qp = dataclasses.replace(qp, ok=qp.ok & ok)
+    return AugmentedStep(0.5 * (S_new + S_new.mT), G, rhs[..., 0], qp.ok)
 
 
 # -- the iLQR backward pass: the Riccati step swept over a trajectory ----------------------
