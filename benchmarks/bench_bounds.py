@@ -81,6 +81,7 @@ def main(argv=None) -> None:
     p.add_argument("--u-max", type=float, default=5.0)
     p.add_argument("--tol", type=float, default=1e-10)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--no-peers", action="store_true", help="torch_ilqr rows only")
     args = p.parse_args(argv)
     problem = problems.pendulum()
     x0 = problem.initial_states(args.batch)
@@ -103,10 +104,10 @@ def main(argv=None) -> None:
     xp = x0[: args.peer_batch]
     record("torch_ilqr bounded", args.peer_batch,
            lambda: torch_ilqr(problem, xp, args.u_max, True, args.tol))
-    for name, fn in (("crocoddyl BoxFDDP", lambda: crocoddyl_box_fddp(problem, xp, args.u_max,
-                                                                     1e-16)),
-                     ("mpc.pytorch box-DDP", lambda: mpc_box_ddp(problem, xp, args.u_max,
-                                                                 1e-8))):
+    peers = () if args.no_peers else (
+        ("crocoddyl BoxFDDP", lambda: crocoddyl_box_fddp(problem, xp, args.u_max, 1e-16)),
+        ("mpc.pytorch box-DDP", lambda: mpc_box_ddp(problem, xp, args.u_max, 1e-8)))
+    for name, fn in peers:
         try:
             record(name, args.peer_batch, fn)
         except ImportError as exc:

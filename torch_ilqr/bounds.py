@@ -22,7 +22,8 @@ def check_bounds(lower, upper) -> tuple[Tensor, Tensor] | None:
     if lower is None and upper is None:
         return None
     lo = torch.tensor(-float("inf")) if lower is None else as_tensor(lower, "u_lower")
-    hi = torch.tensor(float("inf")) if upper is None else as_tensor(upper, "u_upper", dtype=lo.dtype)
+    hi = (torch.tensor(float("inf")) if upper is None
+          else as_tensor(upper, "u_upper", dtype=lo.dtype))
     for t, name in ((lo, "u_lower"), (hi, "u_upper")):
         if bool(torch.isnan(t).any()):
             raise ValueError(f"{name} must not contain NaN (use ±inf for unbounded entries)")

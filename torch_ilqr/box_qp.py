@@ -53,9 +53,9 @@ def box_qp(H: Tensor, g: Tensor, lower: Tensor, upper: Tensor, x0: Tensor | None
     """Solve the box QP for every leading index of H (..., m, m), g (..., m).
 
     Each iteration fixes the clamped set (entries on a bound whose gradient, or else whose
-    Newton step, points out), takes the Newton step on the free entries, and backtracks along the projection onto the
-    box (Armijo ``armijo``) until the objective decreases.  It stops when the free entries'
-    gradient is below ``tol`` relative to |g| + |H x|.  ``x0`` (default 0) is projected
+    Newton step, points out), takes the Newton step on the free entries, and backtracks
+    along the projection onto the box (Armijo ``armijo``) until the objective decreases.
+    It stops when the free entries' gradient is below ``tol`` relative to |g| + |H| |x|.  ``x0`` (default 0) is projected
     onto the box first.  m = 1 is the closed form clamp(−g/H, lower, upper).
     """
     m = H.shape[-1]
@@ -70,8 +70,8 @@ def box_qp(H: Tensor, g: Tensor, lower: Tensor, upper: Tensor, x0: Tensor | None
     x = torch.minimum(torch.maximum(x, lower), upper)
     ok = torch.ones(lead, dtype=torch.bool, device=g.device)
     running = ok.clone()
-    it = 0
-    for it in range(1, max_iter + 1):
+    done = 0
+    for done in range(1, max_iter + 1):  # noqa: B007 - the count is returned
         grad = g + (H @ x.unsqueeze(-1)).squeeze(-1)
         free = ~_clamped(x, grad, lower, upper)
         scale = g.abs() + (H.abs() @ x.abs().unsqueeze(-1)).squeeze(-1) + 1e-300
@@ -104,4 +104,4 @@ def box_qp(H: Tensor, g: Tensor, lower: Tensor, upper: Tensor, x0: Tensor | None
         running &= ~todo  # no decrease along the projected arc: stationary to rounding
         x = x_new
     grad = g + (H @ x.unsqueeze(-1)).squeeze(-1)
-    return BoxQPResult(x, ~_clamped(x, grad, lower, upper), ok, it)
+    return BoxQPResult(x, ~_clamped(x, grad, lower, upper), ok, done)
