@@ -56,7 +56,8 @@ def box_qp(H: Tensor, g: Tensor, lower: Tensor, upper: Tensor, x0: Tensor | None
     Newton step, points out), takes the Newton step on the free entries, and backtracks
     along the projection onto the box (Armijo ``armijo``) until the objective decreases.
     It stops when the free entries' gradient is below ``tol`` relative to |g| + |H| |x|.
-    ``x0`` (default 0) is projected onto the box first.  m = 1 is the closed form clamp(−g/H, lower, upper).
+    ``x0`` (default 0) is projected onto the box first.  m = 1 is the closed form
+    clamp(−g/H, lower, upper).
     """
     m = H.shape[-1]
     lead = torch.broadcast_shapes(H.shape[:-2], g.shape[:-1], lower.shape[:-1], upper.shape[:-1])
