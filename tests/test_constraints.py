@@ -237,6 +237,7 @@ def test_state_constrained_pendulum_matches_scipy_slsqp():
     solver = ti.ConstrainedILQR(dyn, cost, path_constraint=path, constraint_tol=1e-9,
                                 tol=1e-13, max_iter=500)
     res = solver.solve(x0, U0)
+    assert torch.equal(U0, torch.zeros_like(U0))  # the caller's U0 is not modified
     assert bool(res.constraints_met()) and float(res.violation) <= 1e-9
     assert float(res.X[:, 1].min()) >= wmin - 1e-9
     _, J, sp = shooting(dyn, _objective(cost), x0, U0, path=path)

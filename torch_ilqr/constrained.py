@@ -133,7 +133,7 @@ class ConstrainedILQR:
         """x0 (n,) or (B, n), U0 (N, m) or (B, N, m) (within the control bounds)."""
         batch = batch_inputs(x0, self.dynamics.state_dim, U0=U0, m=self.dynamics.control_dim,
                              finite=True)
-        x0, U = batch.x0, batch.U0
+        x0, U = batch.x0, batch.U0.clone()  # updated in place per member
         Bn, N = U.shape[:2]
         X = self.dynamics.rollout(x0, U)
         lam = X.new_zeros(Bn, N, self.g(X[:, :-1], U).shape[-1])
