@@ -14,11 +14,6 @@ def shooting(dynamics, objective, x0, U0, *, lower=None, upper=None, path=None, 
     (N, p) and terminal(X[-1]) = 0 (q,).  x0 (n,), U0 (N, m).  Returns (U, J, OptimizeResult)."""
     shape = tuple(U0.shape)
 
-    def rollout(z):
-        U = torch.as_tensor(z, dtype=torch.float64).reshape(shape).requires_grad_(True)
-        X = dynamics.rollout(x0.unsqueeze(0), U.unsqueeze(0))[0]
-        return X, U
-
     def value_and_grad(fn):
         cache = {}
 
@@ -27,11 +22,14 @@ def shooting(dynamics, objective, x0, U0, *, lower=None, upper=None, path=None, 
             if key in cache:
                 return cache[key]
             cache.clear()
-            X, U = rollout(z)
-            out = fn(X, U).reshape(-1)
-            jac = torch.stack([torch.autograd.grad(o, U, retain_graph=True)[0].reshape(-1)
-                               for o in out])
-            cache[key] = out.detach().numpy(), jac.numpy()
+            U = torch.as_tensor(z, dtype=torch.float64).reshape(shape)
+
+            def outputs(U):
+                X = dynamics.rollout(x0.unsqueeze(0), U.unsqueeze(0))[0]
+                return fn(X, U).reshape(-1)
+            out = outputs(U)
+            jac = torch.autograd.functional.jacobian(outputs, U, vectorize=True)
+            cache[key] = out.detach().numpy(), jac.reshape(out.numel(), -1).numpy()
             return cache[key]
         return f
 

@@ -229,8 +229,8 @@ def test_nonconvex_cost_is_regularized_to_a_descent():
 
 # -- state and terminal constraints --------------------------------------------------
 def test_state_constrained_pendulum_matches_scipy_slsqp():
-    dyn, cost, x0, U0 = _pendulum()
-    wmin = -4.0  # the unconstrained swing reaches ω ≈ -4.9
+    dyn, cost, x0, U0 = _pendulum(N=20, dt=0.05)
+    wmin = -4.0  # the unconstrained swing reaches ω ≈ -4.99
 
     def path(x, u):
         return wmin - x[..., 1:2]  # ω >= wmin
