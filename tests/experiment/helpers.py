@@ -27,7 +27,9 @@ RUNS = {"burgers": "burgers:run_main", "burgers_hsv": "burgers:run_hsv",
         "burgers_robustness": "robustness:run", "coarse_to_fine": "coarse_to_fine:run",
         "scaling": "scaling.app:run", "large_scale": "large_scale:run",
         "burgers_rom_comparison": "rom_comparison:run",
-        "learn_burgers": "learn:run"}
+        "learn_burgers": "learn:run",
+        "pendulum_torque_limit": "saturation:run_pendulum",
+        "burgers_saturation": "saturation:run_burgers"}
 
 
 def compose_app(name, overrides=()):

@@ -1,0 +1,36 @@
+"""Solver features that do not combine yet fail loudly instead of silently dropping one."""
+
+import math
+
+import pytest
+import torch
+
+import torch_ilqr as ti
+
+
+@pytest.fixture
+def pendulum():
+    dyn = ti.discretize(ti.systems.InvertedPendulum(), dt=0.01, method="euler")
+    cost = ti.QuadraticCost(Q=torch.zeros(2, 2, dtype=torch.float64),
+                            R=5e-8 * torch.eye(1, dtype=torch.float64),
+                            Qf=0.5 * torch.eye(2, dtype=torch.float64))
+    return dyn, cost
+
+
+def test_time_parallel_rejects_bounds_and_autodiff_costs(pendulum):
+    dyn, cost = pendulum
+    with pytest.raises(ValueError, match="time_parallel=True.*u_lower"):
+        ti.ILQR(dyn, cost, time_parallel=True, u_lower=-5.0, u_upper=5.0)
+    with pytest.raises(ValueError, match="time_parallel=True.*AutodiffCost"):
+        ti.ILQR(dyn, ti.AutodiffCost.from_quadratic(cost), time_parallel=True)
+
+
+def test_gradients_reject_bounds_but_no_grad_solves_run(pendulum):
+    dyn, cost = pendulum
+    solver = ti.ILQR(dyn, cost, line_search=True, u_lower=-5.0, u_upper=5.0)
+    x0 = torch.tensor([math.pi, 0.0], dtype=torch.float64, requires_grad=True)
+    with pytest.raises(ValueError, match="gradients through ILQR.solve.*u_lower"):
+        solver.solve(x0, torch.zeros(50, 1, dtype=torch.float64))
+    with torch.no_grad():
+        res = solver.solve(x0, torch.zeros(50, 1, dtype=torch.float64))
+    assert bool(res.U.abs().max() <= 5.0)
