@@ -71,7 +71,7 @@ class ILQRResult:
         for s in self.statuses():
             counts[s] = counts.get(s, 0) + 1
         parts = ", ".join(f"{c} {s.name.lower()}" for s, c in counts.items())
-        return f"iLQR: {parts}; cost min {float(self.cost.min()):.6g}"
+        return f"iLQR: {parts}; cost min {float(self.cost.detach().min()):.6g}"
 
     def member(self, i: int) -> ILQRResult:
         """Member i as an unbatched result."""
