@@ -271,3 +271,21 @@ def test_per_member_model_viscosity_batch():
     dyn = ti.discretize(batch, rom.dt, "rk4")
     x0 = torch.stack([rom.x0, 0.5 * rom.x0])
     check_fd(ti.ILQR(dyn, rom.cost, **TOL), x0, rom.zero_controls(), [batch.factors])
+
+
+def test_quadratic_fast_curvature_equals_the_general_one_and_fd():
+    """Explicit Euler of a quadratic ROM: the constant-curvature Hessian (computed once per
+    member) equals the per-step torch.func one to 1e-12, and gradients match FD of re-solves."""
+    rom = _rom()
+    s = rom.system
+    dyn = ti.discretize(s, 0.02, "euler")
+    assert implicit._quadratic_step(dyn)
+    g = torch.Generator().manual_seed(1)
+    X = 0.1 * torch.randn(3, 16, s.state_dim, generator=g, dtype=torch.float64)
+    U = 0.1 * torch.randn(3, 15, s.control_dim, generator=g, dtype=torch.float64)
+    lam = torch.randn(3, 15, s.state_dim, generator=g, dtype=torch.float64)
+    cost = rom.cost.like(X)
+    fast = implicit.lagrangian_hessian(dyn.step, cost, X, U, lam, quadratic=True)
+    slow = implicit.lagrangian_hessian(dyn.step, cost, X, U, lam, quadratic=False)
+    torch.testing.assert_close(fast, slow, rtol=1e-12, atol=1e-12)
+    check_fd(ti.ILQR(dyn, rom.cost, **TOL), rom.x0, rom.zero_controls(), [s.G.G3])

@@ -74,16 +74,37 @@ def step_surrogate(dynamics, X: Tensor, U: Tensor, A: Tensor):
     return phi
 
 
-def lagrangian_hessian(phi, cost, X: Tensor, U: Tensor, lam: Tensor) -> Tensor:
+def lagrangian_hessian(phi, cost, X: Tensor, U: Tensor, lam: Tensor, *,
+                       quadratic: bool = False) -> Tensor:
     """H_k (B, N, n+m, n+m) = ∇²_{(x,u)} (l_k + λ_{k+1}ᵀ φ) at every (member, step) pair.
 
     The dynamics term is one ``torch.func`` call: a vmap over the n+m basis directions of
     jvp(grad(Σ λ·φ)), each direction applied to all pairs at once (pairs are independent), so
-    per-member models that read their member from the leading dim work as they are.
+    per-member models that read their member from the leading dim work as they are.  With
+    ``quadratic`` (φ a polynomial of degree <= 2 in (x, u), e.g. explicit Euler of a
+    QuadraticSystem) ∇²φ_i is constant: it is computed once per member, at step 0, for the n
+    outputs (λ = e_i), and contracted with λ_{k+1} — N/n times less work.
     """
     B, N, m = U.shape
     n = X.shape[-1]
     Xk, Uk, lam = X[:, :N].detach(), U.detach(), lam.detach()
+    if quadratic:
+        eye_n = torch.eye(n, dtype=X.dtype, device=X.device).expand(B, n, n).contiguous()
+        Hi = _curvature(phi, Xk[:, :1].expand(B, n, n).contiguous(),
+                        Uk[:, :1].expand(B, n, m).contiguous(), eye_n)
+        H = torch.einsum("bki,bijl->bkjl", lam, Hi)
+    else:
+        H = _curvature(phi, Xk, Uk, lam)
+    Q, R = _dense(cost.Q), _dense(cost.R)
+    H[..., :n, :n] += 2.0 * (Q.unsqueeze(1) if Q.ndim == 3 else Q)
+    H[..., n:, n:] += 2.0 * (R.unsqueeze(1) if R.ndim == 3 else R)
+    return H
+
+
+def _curvature(phi, Xk: Tensor, Uk: Tensor, lam: Tensor) -> Tensor:
+    """∇²_{(x,u)} (λᵀ φ) (B, K, n+m, n+m), symmetrized, for Xk (B, K, n), Uk (B, K, m)."""
+    B, K, n = Xk.shape
+    m = Uk.shape[-1]
 
     def g(x, u):
         return (lam * phi(x, u)).sum()
@@ -91,18 +112,21 @@ def lagrangian_hessian(phi, cost, X: Tensor, U: Tensor, lam: Tensor) -> Tensor:
     grad_g = torch.func.grad(g, argnums=(0, 1))
 
     def column(e):
-        ex = e[:n].expand(B, N, n)
-        eu = e[n:].expand(B, N, m)
+        ex = e[:n].expand(B, K, n)
+        eu = e[n:].expand(B, K, m)
         hx, hu = torch.func.jvp(grad_g, (Xk, Uk), (ex, eu))[1]
         return torch.cat([hx, hu], dim=-1)
 
-    eye = torch.eye(n + m, dtype=X.dtype, device=X.device)
-    H = torch.func.vmap(column)(eye).permute(1, 2, 3, 0)  # (B, N, n+m, j)
-    H = 0.5 * (H + H.mT)
-    Q, R = _dense(cost.Q), _dense(cost.R)
-    H[..., :n, :n] += 2.0 * (Q.unsqueeze(1) if Q.ndim == 3 else Q)
-    H[..., n:, n:] += 2.0 * (R.unsqueeze(1) if R.ndim == 3 else R)
-    return H
+    eye = torch.eye(n + m, dtype=Xk.dtype, device=Xk.device)
+    H = torch.func.vmap(column)(eye).permute(1, 2, 3, 0)  # (B, K, n+m, j)
+    return 0.5 * (H + H.mT)
+
+
+def _quadratic_step(dynamics) -> bool:
+    """True when the step is a polynomial of degree <= 2 in (x, u): explicit Euler of a
+    system that declares ``quadratic_vector_field`` (its Lagrangian curvature is constant)."""
+    return (getattr(dynamics, "method", None) == "euler"
+            and bool(getattr(getattr(dynamics, "system", None), "quadratic_vector_field", False)))
 
 
 def _dense(M) -> Tensor:
@@ -207,7 +231,7 @@ def implicit_vjp(solver, x0: Tensor, X: Tensor, U: Tensor, status: Tensor, gX: T
         A, Bu = dyn.linearize(X, U)
         lam, lam0, _ = costates(cost, X, U, A, Bu)
         phi = step_surrogate(dyn, X, U, A)
-        H = lagrangian_hessian(phi, cost, X, U, lam)
+        H = lagrangian_hessian(phi, cost, X, U, lam, quadratic=_quadratic_step(dyn))
         HN = 2.0 * _dense(cost.Qf)
         wx, wu, nu, ok = adjoint_lq(H, HN, A, Bu, gX.detach(), gU.detach())
         bad = (status != int(Status.CONVERGED)) | ~ok

@@ -243,6 +243,7 @@ class QuadraticSystem(ControlSystem):
     """
 
     analytic_jacobians = True
+    quadratic_vector_field = True  # f is a polynomial of degree 2 in (x, u)
 
     def __init__(self, A, G, B, C=None, *, dtype=torch.float64, device=None):
         A = as_tensor(A, "A", dtype=dtype, device=device)

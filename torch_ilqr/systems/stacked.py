@@ -32,6 +32,7 @@ class StackedQuadraticSystem(ControlSystem):
     """
 
     analytic_jacobians = True
+    quadratic_vector_field = True  # each member: A x + G (x ⊗ x) + B u
 
     def __init__(self, systems: Sequence[QuadraticSystem]):
         systems = list(systems)
