@@ -4,7 +4,7 @@ At a converged solution (X, U) with costates λ the Lagrangian
     ℒ = J(X, U; θ) + Σ_k λ_{k+1}ᵀ (f(x_k, u_k; θ) − x_{k+1}),   x_0 = x0,
 is stationary in (X_{1..N}, U, λ).  For output cotangents (ḡ_X, ḡ_U, ḡ_J) one LQ problem with
 the *exact* Lagrangian Hessian H_k = ∇²_{(x,u)}(l_k + λ_{k+1}ᵀ f) (cost Hessian plus
-costate-weighted second derivatives of the dynamics, one vmapped torch.func call over all
+costate-weighted second derivatives of the dynamics, by double-backward autograd over all
 (member, step) pairs) gives the adjoint w = (w_x, w_u, ν):
     min Σ_k ½ [w_x; w_u]ᵀ H_k [w_x; w_u] − ḡ_kᵀ [w_x; w_u] + ½ w_xNᵀ 2Q_f w_xN − ḡ_XNᵀ w_xN
     s.t. w_x{k+1} = A_k w_xk + B_k w_uk,  w_x0 = 0,
@@ -78,9 +78,9 @@ def lagrangian_hessian(phi, cost, X: Tensor, U: Tensor, lam: Tensor, *,
                        quadratic: bool = False) -> Tensor:
     """H_k (B, N, n+m, n+m) = ∇²_{(x,u)} (l_k + λ_{k+1}ᵀ φ) at every (member, step) pair.
 
-    The dynamics term is one ``torch.func`` call: a vmap over the n+m basis directions of
-    jvp(grad(Σ λ·φ)), each direction applied to all pairs at once (pairs are independent), so
-    per-member models that read their member from the leading dim work as they are.  With
+    The dynamics term is differentiated for all pairs at once (``_curvature``: pairs are
+    independent), so per-member models that read their member from the leading dim work as
+    they are.  With
     ``quadratic`` (φ a polynomial of degree <= 2 in (x, u), e.g. explicit Euler of a
     QuadraticSystem) ∇²φ_i is constant: it is computed once per member, at step 0, for the n
     outputs (λ = e_i), and contracted with λ_{k+1} — N/n times less work.
@@ -102,23 +102,24 @@ def lagrangian_hessian(phi, cost, X: Tensor, U: Tensor, lam: Tensor, *,
 
 
 def _curvature(phi, Xk: Tensor, Uk: Tensor, lam: Tensor) -> Tensor:
-    """∇²_{(x,u)} (λᵀ φ) (B, K, n+m, n+m), symmetrized, for Xk (B, K, n), Uk (B, K, m)."""
-    B, K, n = Xk.shape
-    m = Uk.shape[-1]
+    """∇²_{(x,u)} (λᵀ φ) (B, K, n+m, n+m), symmetrized, for Xk (B, K, n), Uk (B, K, m).
 
-    def g(x, u):
-        return (lam * phi(x, u)).sum()
-
-    grad_g = torch.func.grad(g, argnums=(0, 1))
-
-    def column(e):
-        ex = e[:n].expand(B, K, n)
-        eu = e[n:].expand(B, K, m)
-        hx, hu = torch.func.jvp(grad_g, (Xk, Uk), (ex, eu))[1]
-        return torch.cat([hx, hu], dim=-1)
-
-    eye = torch.eye(n + m, dtype=Xk.dtype, device=Xk.device)
-    H = torch.func.vmap(column)(eye).permute(1, 2, 3, 0)  # (B, K, n+m, j)
+    Pairs are independent, so row j of every pair's Hessian is the gradient of Σ_pairs
+    ∂(λᵀφ)/∂z_j: one first-order gradient with its graph, then n + m backward passes through
+    it (plain autograd; 2–3× faster here than vmapping jvp(grad) over the directions).
+    """
+    n, m = Xk.shape[-1], Uk.shape[-1]
+    with torch.enable_grad():
+        x, u = Xk.detach().requires_grad_(True), Uk.detach().requires_grad_(True)
+        gx, gu = torch.autograd.grad((lam * phi(x, u)).sum(), (x, u), create_graph=True)
+        g = torch.cat([gx, gu], dim=-1)
+        rows = []
+        for j in range(n + m):
+            hx, hu = torch.autograd.grad(g[..., j].sum(), (x, u), retain_graph=j < n + m - 1,
+                                         allow_unused=True)
+            rows.append(torch.cat([torch.zeros_like(x) if hx is None else hx,
+                                   torch.zeros_like(u) if hu is None else hu], dim=-1))
+    H = torch.stack(rows, dim=-2)
     return 0.5 * (H + H.mT)
 
 
