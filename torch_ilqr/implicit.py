@@ -174,21 +174,26 @@ def adjoint_lq(H: Tensor, HN: Tensor, A: Tensor, Bu: Tensor, gX: Tensor, gU: Ten
         st = augmented_riccati_step(S, F[:, k], L[:, k])
         gains[k], S = st.G, st.S
         ok &= st.ok
+    G = torch.stack(gains, dim=1)  # (B, N, m, 1+n) [k | K]
+    # closed loop w_x{k+1} = [B_k k_k | A_k + B_k K_k] [1; w_xk]: one product per step
+    P = Bu @ G
+    P[..., 1:] += A
+    Ps = P.unbind(1)
     wx = [gX.new_zeros(Bn, n)]
-    wu = []
+    one = gX.new_ones(Bn, 1)
     for k in range(N):
-        G = gains[k]
-        u = G[..., 0] + (G[..., 1:] @ wx[-1].unsqueeze(-1)).squeeze(-1)
-        wu.append(u)
-        wx.append((A[:, k] @ wx[-1].unsqueeze(-1) + Bu[:, k] @ u.unsqueeze(-1)).squeeze(-1))
-    wx, wu = torch.stack(wx, 1), torch.stack(wu, 1)
+        wx.append((Ps[k] @ torch.cat([one, wx[-1]], dim=-1).unsqueeze(-1)).squeeze(-1))
+    wx = torch.stack(wx, 1)
+    wu = G[..., 0] + (G[..., 1:] @ wx[:, :N].unsqueeze(-1)).squeeze(-1)
+    # multipliers ν_k = H_k,x [w_x; w_u] − ḡ_Xk + A_kᵀ ν_{k+1}: the first two terms at once
+    z = torch.cat([wx[:, :N], wu], dim=-1)
+    c = (H[:, :, :n] @ z.unsqueeze(-1)).squeeze(-1) - gX[:, :N]
+    At = A.mT.unbind(1)
     nu = [None] * N
     nxt = (HN @ wx[:, N].unsqueeze(-1)).squeeze(-1) - gX[:, N]
     for k in reversed(range(N)):
         nu[k] = nxt
-        z = torch.cat([wx[:, k], wu[:, k]], dim=-1)
-        nxt = ((H[:, k, :n] @ z.unsqueeze(-1)).squeeze(-1) - gX[:, k]
-               + (A[:, k].mT @ nxt.unsqueeze(-1)).squeeze(-1))
+        nxt = c[:, k] + (At[k] @ nxt.unsqueeze(-1)).squeeze(-1)
     return wx, wu, torch.stack(nu, 1), ok
 
 
