@@ -101,16 +101,16 @@ def run(cfg: DictConfig, out_dir) -> dict:
         return loss
 
     for step in range(c.steps):
-        loss = opt.step(closure)
+        loss = float(opt.step(closure).detach())
         nu, rho = (float(v) for v in theta.detach().exp())
         e_nu, e_rho = abs(nu / nu_true - 1.0), abs(rho / rho_true - 1.0)
-        for k, v in (("loss", float(loss)), ("viscosity_error", e_nu),
+        for k, v in (("loss", loss), ("viscosity_error", e_nu),
                      ("input_weight_error", e_rho)):
             history[k].append(v)
             out.scalar(f"learn/{k}", v, step)
         if step % max(1, c.steps // 10) == 0 or step == c.steps - 1:
             log.info("step %d: loss %.3e, |nu/nu*-1| %.2e, |rho/rho*-1| %.2e, %s", step,
-                     float(loss), e_nu, e_rho, warm["summary"])
+                     loss, e_nu, e_rho, warm["summary"])
     nu, rho = (float(v) for v in theta.detach().exp())
     results = {
         "true": {"viscosity": nu_true, "input_weight": rho_true},
