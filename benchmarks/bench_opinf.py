@@ -3,8 +3,8 @@ same Burgers data (POD-projected FOM snapshots and their exact backward-Euler de
 
 opinf is NOT a project dependency: install it into its own venv and point --opinf-python at it
 
-    python3 -m venv /work/opinf-venv && /work/opinf-venv/bin/pip install opinf
-    python benchmarks/bench_opinf.py [--opinf-python /work/opinf-venv/bin/python]
+    python3 -m venv ../opinf-venv && ../opinf-venv/bin/pip install opinf
+    python benchmarks/bench_opinf.py [--opinf-python ../opinf-venv/bin/python]
 
 Both solve min ||D Oᵀ - dX||² + ||Γ Oᵀ||², Γ = diag(λ_lin for A, B; λ_quad for G): ours by
 ``numpy.linalg.lstsq`` on the stacked system, opinf by its ``TikhonovSolver`` (scalar λ:
@@ -76,7 +76,7 @@ def rel(a, b) -> float:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--opinf-python", default="/work/opinf-venv/bin/python")
+    ap.add_argument("--opinf-python", default="../opinf-venv/bin/python")
     ap.add_argument("--orders", default="2,5,10,15,20,25")
     args = ap.parse_args()
     orders = [int(r) for r in args.orders.split(",")]
