@@ -18,6 +18,7 @@ from torch import Tensor, nn
 
 from torch_ilqr import implicit
 from torch_ilqr import time_parallel as _tp
+from torch_ilqr._iterations import finish, progress_bar, report
 from torch_ilqr._linalg import matvec
 from torch_ilqr._validation import batch_inputs
 from torch_ilqr.autodiff_cost import AutodiffCost
@@ -261,7 +262,7 @@ class ILQR(nn.Module):
         history = [J.clone()]
         if logger is not None:
             logger.on_iteration(0, J, {"active": Bt, "mu": mu})
-        bar = _progress_bar(self.max_iter, progress)
+        bar = progress_bar(self.max_iter, progress)
         for it in range(1, self.max_iter + 1):
             idx = (status == int(Status.RUNNING)).nonzero().squeeze(1)
             if idx.numel() == 0:
@@ -284,22 +285,8 @@ class ILQR(nn.Module):
                 X[idx], U[idx], J[idx], status[idx], mu[idx], G[idx] = Xn, Un, Jn, st, mua, bw.G
             iters[idx] += 1
             history.append(J.clone())
-            if logger is not None:
-                logger.on_iteration(it, J, {"active": idx.numel(), "mu": mu})
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(J_min=float(J.min()), active=int(idx.numel()))
-        if bar is not None:
-            bar.close()
-        status[status == int(Status.RUNNING)] = int(Status.MAX_ITER)
-        result = ILQRResult(
-            X=X, U=U, cost=J, iterations=iters, converged=status == int(Status.CONVERGED),
-            cost_history=torch.stack(history), K=G[..., 1:], k=G[..., 0], status=status,
-            wall_time=time.perf_counter() - start,
-        )
-        if logger is not None:
-            logger.on_finish(result)
-        return result
+            report(logger, bar, it, J, idx.numel(), mu)
+        return finish(X, U, J, G, iters, status, history, start, logger, bar)
 
     def forward(self, x0, U0) -> ILQRResult:
         return self.solve(x0, U0)
@@ -356,11 +343,3 @@ class ILQR(nn.Module):
         status[raise_mu & (mu > self.reg_max)] = int(Status.LINE_SEARCH_FAILED)
         status[~bw.finite] = int(Status.DIVERGED)
         return Xn, Un, Jn, status, mu
-
-
-def _progress_bar(total: int, enabled: bool):
-    if not enabled:
-        return None
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, desc="iLQR", disable=None, leave=False)

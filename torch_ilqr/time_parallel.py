@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torch_ilqr._iterations import finish, progress_bar, report
 from torch_ilqr._sparse import to_dense
 from torch_ilqr.lqr import finite_rows
 from torch_ilqr.parallel_lqr import solve_lq
@@ -135,9 +136,8 @@ def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logg
     if logger is not None:
         logger.on_iteration(0, J, {"active": Bt, "mu": mu})
     step = _Iteration(ilqr, dtol)
-    from torch_ilqr.solver import _progress_bar  # solver imports this module
 
-    bar = _progress_bar(ilqr.max_iter, progress)
+    bar = progress_bar(ilqr.max_iter, progress)
     for it in range(1, ilqr.max_iter + 1):
         idx = (status == int(Status.RUNNING)).nonzero().squeeze(1)
         if idx.numel() == 0:
@@ -154,22 +154,8 @@ def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logg
                 whole[idx] = part
         iters[idx] += 1
         history.append(J.clone())
-        if logger is not None:
-            logger.on_iteration(it, J, {"active": idx.numel(), "mu": mu})
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(J_min=float(J.min()), active=int(idx.numel()))
-    if bar is not None:
-        bar.close()
-    status[status == int(Status.RUNNING)] = int(Status.MAX_ITER)
-    result = ILQRResult(
-        X=X, U=U, cost=J, iterations=iters, converged=status == int(Status.CONVERGED),
-        cost_history=torch.stack(history), K=G[..., 1:], k=G[..., 0], status=status,
-        wall_time=time.perf_counter() - start,
-    )
-    if logger is not None:
-        logger.on_finish(result)
-    return result
+        report(logger, bar, it, J, idx.numel(), mu)
+    return finish(X, U, J, G, iters, status, history, start, logger, bar)
 
 
 class _Iteration:
