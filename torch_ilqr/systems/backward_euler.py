@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torch_ilqr.systems import compiled
 from torch_ilqr.systems.cyclic import CyclicTridiagonal, solve_cyclic_destroying
 
 if TYPE_CHECKING:
@@ -113,6 +114,8 @@ class BackwardEulerNewton:
         self._F_ranges = _column_ranges(form.F)
         self._delta = like.new_empty(batch, n)
         self._work = np.empty((2, n))
+        # the numba kernels (CPU only); the torch/LAPACK code below otherwise
+        self._compiled = compiled.available() and like.device.type == "cpu"
 
     # elementwise work runs in chunks of this many entries, so that its ~10 operands stay in
     # cache at large n (one pass over memory instead of one per operation)
@@ -135,6 +138,13 @@ class BackwardEulerNewton:
             S.copy_(self.M - self.dt * self.form.generic_stencil_jacobian(here).diagonals)
             return _abs_max(R)
         k = self.dt * self.lam / 6.0
+        if self._scalar is not None and self._compiled:
+            ml, md = self._scalar
+            Rmax = torch.empty(P.shape[0], dtype=P.dtype)
+            for b in range(P.shape[0]):
+                Rmax[b] = compiled.burgers_residual(P[b, 1:n + 1].numpy(), c0[b].numpy(), ml, md,
+                                                    k, R[b].numpy(), S[b].numpy())
+            return Rmax
         hi, lo = self._chunk_max
         for c, i in enumerate(range(0, n, self.chunk)):
             j = min(i + self.chunk, n)
@@ -178,20 +188,41 @@ class BackwardEulerNewton:
         torch.add(t, total, alpha=-k, out=Sl)
         torch.add(t, total, alpha=k, out=Su)
 
-    def _constant(self, x: Tensor, u: Tensor) -> Tensor:
-        """c0 = E x + dt F u (batch, n), read from x (batch, n) directly (the two periodic
-        end rows on their own); F u over the nonzero row range of each column of F."""
+    def _newton_step(self, S: Tensor, R: Tensor, delta: Tensor) -> bool:
+        """delta = S⁻¹ R for one member (S (3, n) may be overwritten); False (delta NaN) when
+        S is singular.  The numba Thomas solve when S is diagonally dominant, else LAPACK."""
+        if self._compiled:
+            status = compiled.cyclic_solve(S[0].numpy(), S[1].numpy(), S[2].numpy(), R.numpy(),
+                                           delta.numpy(), self._work)
+            if status != 1:
+                if status:
+                    delta.fill_(float("nan"))
+                return status == 0
+        Sb = S.numpy() if S.device.type == "cpu" else S.cpu().numpy()
+        return solve_cyclic_destroying(Sb[0], Sb[1], Sb[2], R.cpu().numpy(), self._work, delta)
+
+    def _mass_product(self, x: Tensor, out: Tensor) -> None:
+        """out = E x (batch, n), read from x (batch, n) directly (compiled, or in chunks with
+        the two periodic end rows on their own)."""
         n, E = self.form.state_dim, self.form.E_diagonals
-        c0 = self._c0
+        if self._compiled:
+            for b in range(x.shape[0]):
+                compiled.cyclic_matvec(E.numpy(), x[b].numpy(), out[b].numpy())
+            return
         for i in range(1, n - 1, self.chunk):
             j = min(i + self.chunk, n - 1)
-            c = c0[:, i:j]
+            c = out[:, i:j]
             torch.mul(E[1, i:j], x[:, i:j], out=c)
             c.addcmul_(E[0, i:j], x[:, i - 1:j - 1]).addcmul_(E[2, i:j], x[:, i + 1:j + 1])
         for i, lo, hi in ((0, n - 1, 1), (n - 1, n - 2, 0)):
-            c = c0[:, i]
+            c = out[:, i]
             torch.mul(E[1, i], x[:, i], out=c)
             c.add_(E[0, i] * x[:, lo]).add_(E[2, i] * x[:, hi])
+
+    def _constant(self, x: Tensor, u: Tensor) -> Tensor:
+        """c0 = E x + dt F u (batch, n); F u over the nonzero row range of each column of F."""
+        c0 = self._c0
+        self._mass_product(x, c0)
         if self._F_ranges is None:
             return c0.addmm_(u, self._Ft, alpha=self.dt)
         for j, a, b, col in self._F_ranges:
@@ -253,10 +284,7 @@ class BackwardEulerNewton:
             its += 1
             R, S = self._R[cur], self._S[cur]
             for b in torch.nonzero(active & ~fresh).flatten().tolist():
-                Sb = S[b].numpy() if S.device.type == "cpu" else S[b].cpu().numpy()
-                ok = solve_cyclic_destroying(Sb[0], Sb[1], Sb[2], R[b].cpu().numpy(),
-                                              self._work, delta[b])
-                alive[b] = ok
+                alive[b] = self._newton_step(S[b], R[b], delta[b])
             new = active & ~fresh
             dmax_new = _abs_max(delta)
             dmax = torch.where(new, dmax_new, dmax)
