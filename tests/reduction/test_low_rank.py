@@ -383,7 +383,14 @@ def cyclic_pencil(n: int, seed: int, corners: bool = True):
 @pytest.mark.parametrize("corners", [True, False])
 @pytest.mark.parametrize("p", [-0.7 + 2.3j, -1.3 + 0j])
 @pytest.mark.parametrize("transpose", [False, True])
-def test_cyclic_fast_path_equals_splu(corners, p, transpose):
+@pytest.mark.parametrize("use_compiled", [True, False])
+def test_cyclic_fast_path_equals_splu(corners, p, transpose, use_compiled, monkeypatch):
+    """Both fast paths (the compiled Thomas solve with numba, LAPACK gttrf/gttrs without)."""
+    from torch_ilqr.systems import compiled
+
+    if use_compiled and not compiled.available():
+        pytest.skip("numba is not installed")
+    monkeypatch.setattr(compiled, "available", lambda: use_compiled)
     F, G = cyclic_pencil(60, 3, corners)
     fast, slow = _ShiftedSolver(F, G), _ShiftedSolver(F, G, fast_path=False)
     assert fast.uses_fast_path and not slow.uses_fast_path

@@ -49,6 +49,7 @@ import scipy.sparse.linalg
 from torch_ilqr._validation import check_positive, warn_at_caller
 from torch_ilqr.reduction._checks import as_matrix, check_spd
 from torch_ilqr.reduction.projection import ReductionWarning
+from torch_ilqr.systems import compiled
 
 _EPS = np.finfo(np.float64).eps
 
@@ -264,6 +265,22 @@ class _CyclicTridiagonalSolver:
                 self.capacitance[trans] = [Z if trans == "N" else None, np.linalg.inv(small)]
         return True
 
+    def solve_compiled(self, p: complex, dtype, rhs: np.ndarray,
+                       transpose: bool) -> np.ndarray | None:
+        """M⁻¹ rhs (or M⁻ᵀ rhs) by the compiled Thomas solve (``systems.compiled``), all
+        columns of rhs (n, k) in one sweep, no factorization kept; None where it declines (M
+        not diagonally dominant, a tiny pivot or corner correction): then use ``factor``."""
+        coefficient = p.real if dtype == np.float64 else complex(p)
+        dl, d, du, a, b = (f + coefficient * g for f, g in zip(self.F, self.G, strict=True))
+        lo, up = np.empty(self.n, dtype), np.empty(self.n, dtype)
+        lo[0], lo[1:], up[:-1], up[-1] = a, dl, du, b  # CyclicTridiagonal's layout
+        if transpose:
+            lo, up = np.roll(up, 1), np.roll(lo, -1)
+        out = np.empty(rhs.shape, dtype)
+        status = compiled.cyclic_solve(lo, np.asarray(d, dtype), up, np.ascontiguousarray(rhs),
+                                       out, np.empty((2, self.n), dtype))
+        return out if status == 0 else None
+
     def _tri(self, rhs: np.ndarray, trans: str) -> np.ndarray:
         x, info = self.gttrs(*self.lu, rhs, trans=trans)
         if info != 0:  # only for an illegal argument
@@ -291,7 +308,9 @@ class _ShiftedSolver:
 
     A cyclic tridiagonal pencil (all nonzeros of F and G on the main, first sub- and
     superdiagonals and the corners (0, n-1), (n-1, 0), e.g. a periodic 1-D FE model) is solved
-    in O(n k) per shift by ``_CyclicTridiagonalSolver``; any other one by a sparse LU
+    in O(n k) per shift by ``_CyclicTridiagonalSolver`` (with numba installed, by its compiled
+    Thomas solve where the matrix is diagonally dominant: ~3x faster at n = 10⁶, eliminating
+    afresh in each call instead of keeping a factorization); any other one by a sparse LU
     (``splu``) per shift. ``fast_path=False`` forces the sparse LU.
     """
 
@@ -324,8 +343,12 @@ class _ShiftedSolver:
 
     def __call__(self, p: complex, rhs: np.ndarray, transpose: bool = False) -> np.ndarray:
         dtype = np.complex128 if p.imag != 0 or np.iscomplexobj(rhs) else np.float64
-        lu = self._factor(p, dtype)
         rhs = np.asarray(rhs, dtype=dtype)
+        if self.cyclic is not None and compiled.available():
+            out = self.cyclic.solve_compiled(p, dtype, rhs, transpose)
+            if out is not None:
+                return out
+        lu = self._factor(p, dtype)
         if isinstance(lu, _CyclicTridiagonalSolver):
             return lu.solve(rhs, transpose)
         return lu.solve(rhs, trans="T" if transpose else "N")

@@ -190,14 +190,11 @@ class BackwardEulerNewton:
 
     def _newton_step(self, S: Tensor, R: Tensor, delta: Tensor) -> bool:
         """delta = S⁻¹ R for one member (S (3, n) may be overwritten); False (delta NaN) when
-        S is singular.  The numba Thomas solve when S is diagonally dominant, else LAPACK."""
-        if self._compiled:
-            status = compiled.cyclic_solve(S[0].numpy(), S[1].numpy(), S[2].numpy(), R.numpy(),
-                                           delta.numpy(), self._work)
-            if status != 1:
-                if status:
-                    delta.fill_(float("nan"))
-                return status == 0
+        S is singular.  The numba Thomas solve, or LAPACK where it declines (S not diagonally
+        dominant, or a tiny pivot or corner correction)."""
+        if self._compiled and compiled.cyclic_solve(S[0].numpy(), S[1].numpy(), S[2].numpy(),
+                                                    R.numpy(), delta.numpy(), self._work) == 0:
+            return True
         Sb = S.numpy() if S.device.type == "cpu" else S.cpu().numpy()
         return solve_cyclic_destroying(Sb[0], Sb[1], Sb[2], R.cpu().numpy(), self._work, delta)
 

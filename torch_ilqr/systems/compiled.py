@@ -1,8 +1,9 @@
 """Compiled (numba) kernels of the O(n) backward-Euler Newton step, used when numba is installed
 (``pip install torch-ilqr[fast]``); ``available()`` says whether they are.
 
-* ``cyclic_solve``: one cyclic tridiagonal solve by the Thomas algorithm (no pivoting) with the
-  Sherman–Morrison corner split of ``cyclic._corner_split``, both right-hand sides in one sweep.
+* ``cyclic_solve``: a cyclic tridiagonal solve by the Thomas algorithm (no pivoting) with the
+  Sherman–Morrison corner split of ``cyclic._corner_split``, all right-hand sides and the
+  corner's column in one sweep (real or complex: the shifted solves of LR-ADI and RADI too).
   It refuses (returns 1) a matrix that is not row diagonally dominant, for which elimination
   without pivoting is not known to be stable (Higham, *Accuracy and Stability*, §9.6); the
   caller then uses LAPACK ``gtsv`` (partial pivoting).  About 3x faster than ``gtsv`` at
@@ -32,42 +33,54 @@ def _kernels():
 
     @jit
     def cyclic_solve(lo, d, up, rhs, out, c, z):  # pragma: no cover - compiled
-        n = d.shape[0]
+        n, k = rhs.shape
         beta, alpha = lo[0], up[n - 1]
         gamma = -d[0] if d[0] != 0 else -1.0
         # T = T' + w vᵀ: T' is T without its corners and with T'[0, 0] = d_0 − γ,
         # T'[n-1, n-1] = d_{n-1} − αβ/γ; w = γ e_0 + α e_{n-1}, v = e_0 + (β/γ) e_{n-1}.
-        # Solve T' [y | z] = [rhs | w]; T' is row dominant when T is.
+        # Solve T' [Y | z] = [rhs | w] (forward elimination, then back substitution); T' is
+        # row dominant when T is.
         dominant = abs(d[0]) >= abs(lo[0]) + abs(up[0])
         pivot = d[0] - gamma
         if pivot == 0:
             return 2
         inv = 1.0 / pivot
         c[0] = up[0] * inv
-        out[0] = rhs[0] * inv
+        for j in range(k):
+            out[0, j] = rhs[0, j] * inv
         z[0] = gamma * inv
         for i in range(1, n):
-            dominant &= abs(d[i]) >= abs(lo[i]) + abs(up[i])
-            diag = d[i] - alpha * beta / gamma if i == n - 1 else d[i]
-            pivot = diag - lo[i] * c[i - 1]
+            li = lo[i]
+            dominant &= abs(d[i]) >= abs(li) + abs(up[i])
+            pivot = d[i] - li * c[i - 1]
+            w = 0.0
+            if i == n - 1:
+                pivot -= alpha * beta / gamma
+                w = alpha
             if pivot == 0:
                 return 2
             inv = 1.0 / pivot
             c[i] = up[i] * inv
-            out[i] = (rhs[i] - lo[i] * out[i - 1]) * inv
-            z[i] = ((alpha if i == n - 1 else 0.0) - lo[i] * z[i - 1]) * inv
+            for j in range(k):
+                out[i, j] = (rhs[i, j] - li * out[i - 1, j]) * inv
+            z[i] = (w - li * z[i - 1]) * inv
         if not dominant:
             return 1
         for i in range(n - 2, -1, -1):
-            out[i] -= c[i] * out[i + 1]
-            z[i] -= c[i] * z[i + 1]
+            ci = c[i]
+            for j in range(k):
+                out[i, j] -= ci * out[i + 1, j]
+            z[i] -= ci * z[i + 1]
         ratio = beta / gamma
-        denominator = 1.0 + z[0] + ratio * z[n - 1]
-        if denominator == 0:
+        vz = z[0] + ratio * z[n - 1]
+        denominator = 1.0 + vz
+        if abs(denominator) <= 1e-8 * (1.0 + abs(vz)):  # ill-conditioned corner correction
             return 2
-        factor = (out[0] + ratio * out[n - 1]) / denominator
+        factors = (out[0] + ratio * out[n - 1]) / denominator
         for i in range(n):
-            out[i] -= factor * z[i]
+            zi = z[i]
+            for j in range(k):
+                out[i, j] -= factors[j] * zi
         return 0
 
     @jit
@@ -113,9 +126,14 @@ def available() -> bool:
 def cyclic_solve(lo: np.ndarray, d: np.ndarray, up: np.ndarray, rhs: np.ndarray,
                  out: np.ndarray, work: np.ndarray) -> int:
     """out = T⁻¹ rhs for the cyclic tridiagonal T = [lo, d, up] (n,) each (``CyclicTridiagonal``'s
-    layout), one dtype; ``work`` (2, n) scratch; the inputs are kept.  Returns 0 on
-    success, 1 when T is not row diagonally dominant (then use LAPACK), 2 when a pivot or the
-    corner correction is zero (T singular); out is garbage unless 0."""
+    layout), rhs and out (n,) or (n, k) (row-major: all k columns in one sweep), real or
+    complex; ``work`` (2, n) scratch of T's dtype; the inputs are kept.  Returns 0 on
+    success, 1 when T is not row diagonally dominant (then use LAPACK), 2 when a pivot is zero
+    or the corner correction is ill-conditioned (|1 + vᵀz| <= 1e-8 (1 + |vᵀz|)); out is
+    garbage unless 0."""
+    vector = rhs.ndim == 1
+    if vector:  # reshape, not [:, None]: a C-contiguous (n, 1) view compiles to tight loops
+        rhs, out = rhs.reshape(-1, 1), out.reshape(-1, 1)
     return int(_kernels()[0](lo, d, up, rhs, out, work[0], work[1]))
 
 
