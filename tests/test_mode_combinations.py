@@ -17,10 +17,9 @@ def pendulum():
     return dyn, cost
 
 
-def test_time_parallel_rejects_bounds_and_autodiff_costs(pendulum):
+def test_time_parallel_rejects_autodiff_costs(pendulum):
     dyn, cost = pendulum
-    with pytest.raises(ValueError, match="time_parallel=True.*u_lower"):
-        ti.ILQR(dyn, cost, time_parallel=True, u_lower=-5.0, u_upper=5.0)
+    ti.ILQR(dyn, cost, time_parallel=True, u_lower=-5.0, u_upper=5.0)  # bounds are supported
     with pytest.raises(ValueError, match="time_parallel=True.*AutodiffCost"):
         ti.ILQR(dyn, ti.AutodiffCost.from_quadratic(cost), time_parallel=True)
 

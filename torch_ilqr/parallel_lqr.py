@@ -7,7 +7,8 @@ Half-cost convention (as ``torch_ilqr.lqr``): minimize over δx, δu
   Σ_k ½ δx_kᵀQ δx_k + q_kᵀδx_k + ½ δu_kᵀR δu_k + r_kᵀδu_k  +  ½ δx_NᵀQ_f δx_N + q_Nᵀδx_N
 s.t. δx_{k+1} = A_k δx_k + B_k δu_k + d_k, δx_0 = 0.
 Shapes: A (B, N, n, n), Bu (B, N, n, m), d, q (B, N, n), r (B, N, m), q_N (B, n);
-Q, Q_f (n, n) or (B, n, n); R (m, m) or (B, m, m) symmetric positive definite.
+Q, Q_f (n, n) or (B, n, n); R (m, m), (B, m, m) or per step (B, N, m, m) symmetric positive
+definite.
 """
 
 from __future__ import annotations
@@ -63,7 +64,10 @@ def _mv(M: Tensor, v: Tensor) -> Tensor:
 
 
 def _per_step(M: Tensor, Bn: int, steps: int) -> Tensor:
-    """A shared (n, n) or per-member (B, n, n) matrix as (B, steps, n, n)."""
+    """A shared (n, n), per-member (B, n, n) or per-step (B, steps, n, n) matrix as
+    (B, steps, n, n)."""
+    if M.ndim == 4:
+        return M
     M = M if M.ndim == 3 else M.expand(Bn, *M.shape)
     return M.unsqueeze(1).expand(Bn, steps, *M.shape[-2:])
 
@@ -71,7 +75,7 @@ def _per_step(M: Tensor, Bn: int, steps: int) -> Tensor:
 def value_functions(A, Bu, d, Q, R, Qf, q, r, qN) -> tuple[Tensor, Tensor]:
     """S (B, N+1, n, n), s (B, N+1, n) of the LQ problem above, by one reverse scan."""
     Bn, N, n, m = Bu.shape
-    RinvBr = _solve_positive_definite(R if R.ndim == 2 else R.unsqueeze(1),
+    RinvBr = _solve_positive_definite(R if R.ndim in (2, 4) else R.unsqueeze(1),
                                       torch.cat([Bu.mT, r.unsqueeze(-1)], dim=-1))[0]
     # δu = v − R⁻¹ r: ½ vᵀRv, dynamics δx⁺ = A δx + B v + (d − B R⁻¹ r)
     C = Bu @ RinvBr[..., :n]

@@ -100,6 +100,8 @@ class ILQR(nn.Module):
     bound the controls: the backward pass solves a box QP per step (box-DDP, Tassa, Mansard
     & Todorov 2014), the clamped controls get zero feedback, and the forward pass clamps.
     U0 must satisfy the bounds (a feasible start).  No bounds: the unbounded code path.
+    With ``time_parallel=True`` the bounds are handled by active-set LQ steps solved by
+    scans (``torch_ilqr.parallel_box``), the line search projecting onto the box.
     """
 
     def __init__(
@@ -163,11 +165,9 @@ class ILQR(nn.Module):
         self.memory_budget = memory_budget
         self.time_parallel = _tp.options(time_parallel)
         self.bounds = check_bounds(u_lower, u_upper)  # (lower, upper) or None
-        if self.time_parallel is not None and (self.bounds is not None
-                                               or not isinstance(cost, QuadraticCost)):
-            raise ValueError("time_parallel=True supports a QuadraticCost without control bounds "
-                             "only; use the sequential mode (time_parallel=False) for u_lower/"
-                             "u_upper or an AutodiffCost")
+        if self.time_parallel is not None and not isinstance(cost, QuadraticCost):
+            raise ValueError("time_parallel=True supports a QuadraticCost only; use the "
+                             "sequential mode (time_parallel=False) for an AutodiffCost")
 
     def extra_repr(self) -> str:
         return (f"tol={self.tol}, max_iter={self.max_iter}, line_search={self.line_search}, "
@@ -249,7 +249,8 @@ class ILQR(nn.Module):
 
     def _solve_batch(self, x0, U, dyn, cost, logger, progress, box=None) -> ILQRResult:
         if self.time_parallel is not None:
-            return _tp.solve_batch(self, self.time_parallel, x0, U, dyn, cost, logger, progress)
+            return _tp.solve_batch(self, self.time_parallel, x0, U, dyn, cost, logger, progress,
+                                   box)
         start = time.perf_counter()
         Bt = x0.shape[0]
         X = dyn.rollout(x0, U)

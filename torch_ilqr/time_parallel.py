@@ -32,6 +32,7 @@ from torch import Tensor
 from torch_ilqr._iterations import finish, progress_bar, report
 from torch_ilqr._sparse import to_dense
 from torch_ilqr.lqr import finite_rows
+from torch_ilqr.parallel_box import project_candidates, solve_bounded_lq
 from torch_ilqr.parallel_lqr import solve_lq
 from torch_ilqr.result import ILQRResult, Status
 
@@ -83,13 +84,15 @@ def _mv(M: Tensor, v: Tensor) -> Tensor:
 
 
 class _Problem:
-    """Dynamics and cost of the active members, evaluated over all steps at once."""
+    """Dynamics, cost and control bounds (a ``ControlBounds`` or None) of the active members,
+    evaluated over all steps at once."""
 
-    def __init__(self, dyn, cost):
-        self.dyn, self.cost = dyn, cost
+    def __init__(self, dyn, cost, box=None):
+        self.dyn, self.cost, self.box = dyn, cost, box
 
     def select(self, idx: Tensor) -> _Problem:
-        return _Problem(self.dyn.select(idx), self.cost.select(idx))
+        return _Problem(self.dyn.select(idx), self.cost.select(idx),
+                        None if self.box is None else self.box.select(idx))
 
     def step_all(self, X: Tensor, U: Tensor) -> Tensor:
         """F(X_k, U_k) for every k: (B, N, n), started from X_{k+1} for implicit steps."""
@@ -110,14 +113,15 @@ def _merit_terms(cost, X, U, F):
     return cost.evaluate(X, U), d.abs().flatten(1).sum(-1), d.abs().flatten(1).amax(-1)
 
 
-def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logger, progress
-                ) -> ILQRResult:
+def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logger, progress,
+                box=None) -> ILQRResult:
     """The time-parallel iterations for one batch; ``ilqr`` supplies tol, max_iter, line
-    search and regularization settings (see ``torch_ilqr.solver.ILQR``)."""
+    search and regularization settings (see ``torch_ilqr.solver.ILQR``).  ``box``: the
+    members' ``ControlBounds`` (active-set LQ steps, ``torch_ilqr.parallel_box``) or None."""
     start = time.perf_counter()
     Bt, N, m = U.shape
     n = x0.shape[-1]
-    prob = _Problem(dyn, cost)
+    prob = _Problem(dyn, cost, box)
     if opts.init == "rollout":
         X = dyn.rollout(x0, U)
     else:
@@ -173,7 +177,11 @@ class _Iteration:
         Q, Qf, R = to_dense(cost.Q), to_dense(cost.Qf), cost.R
         Rreg = R + (mu * R.diagonal(dim1=-2, dim2=-1).sum(-1) / m)[:, None, None] * torch.eye(
             m, dtype=R.dtype, device=R.device)
-        lq = solve_lq(A, Bu, _defects(F, X), Q, Rreg, Qf, qx, ru, qN)
+        if prob.box is None:
+            lq = solve_lq(A, Bu, _defects(F, X), Q, Rreg, Qf, qx, ru, qN)
+        else:  # clamped controls get δu = 0 (and zero gains)
+            lq, _ = solve_bounded_lq(A, Bu, _defects(F, X), Q, Rreg, Qf, qx, ru, qN, U,
+                                     prob.box.lower, prob.box.upper)
         dX, dU = lq.dX, lq.dU
         # model of J (full scale) along the step: slope g = ∇J·δ, curvature h = δᵀ∇²J δ
         g = 2.0 * ((qx * dX[:, :N]).flatten(1).sum(-1) + (ru * dU).flatten(1).sum(-1)
@@ -191,7 +199,7 @@ class _Iteration:
         alphas = s.alphas if s.line_search else (1.0,)
         Xn, Un, Fn, Jn, dsn, dmn, accepted = self._search(prob, X, U, dX, dU, phi, slope,
                                                           sigma, alphas, lq.ok, F, J, dsum,
-                                                          dmax)
+                                                          dmax, A, Bu, lq.G[..., 1:])
         status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
         feasible_new = dmn <= self.dtol * (1.0 + Xn.abs().flatten(1).amax(-1))
         small = (J - Jn).abs() <= s.tol * J.abs()
@@ -211,18 +219,20 @@ class _Iteration:
             status[~accepted & lq.ok | ~finite_rows(lq.G)] = int(Status.DIVERGED)
         return Xn, Un, Fn, Jn, dsn, dmn, mu, sigma, status, lq.G
 
-    def _search(self, prob, X, U, dX, dU, phi, slope, sigma, alphas, ok, F, J, dsum, dmax):
+    def _search(self, prob, X, U, dX, dU, phi, slope, sigma, alphas, ok, F, J, dsum, dmax,
+                A, Bu, K):
         """The first α of ``alphas`` with sufficient merit decrease (line search) or α = 1
         when finite (full step): alphas[0] for every member, then all the others at once in
         one batch for the members it failed.  Returns the new iterate and who moved."""
         old = (X, U, F, J, dsum, dmax)
-        picked, accepted = self._try(prob, X, U, dX, dU, phi, slope, sigma, alphas[:1], ok)
+        picked, accepted = self._try(prob, X, U, dX, dU, phi, slope, sigma, alphas[:1], ok,
+                                     A, Bu, K)
         out = [torch.where(_rows_mask(accepted, c), c, o) for c, o in zip(picked, old,
                                                                           strict=True)]
         retry = (~accepted & ok).nonzero().squeeze(1)
         if len(alphas) > 1 and retry.numel() > 0:
-            sub = _rows(retry, X, U, dX, dU, phi, slope, sigma, ok)
-            p2, acc2 = self._try(prob.select(retry), *sub[:7], alphas[1:], sub[7])
+            sub = _rows(retry, X, U, dX, dU, phi, slope, sigma, ok, A, Bu, K)
+            p2, acc2 = self._try(prob.select(retry), *sub[:7], alphas[1:], *sub[7:])
             win = retry[acc2]
             for whole, part in zip(out, p2, strict=True):
                 whole[win] = part[acc2]
@@ -230,15 +240,20 @@ class _Iteration:
             accepted[win] = True
         return (*out, accepted)
 
-    def _try(self, prob, X, U, dX, dU, phi, slope, sigma, alphas, ok):
-        """Candidates X + α δX, U + α δU for every α in one batched evaluation; per member
-        the first acceptable one: ((X, U, F, J, Σ|d|, max|d|) picked, accepted (B,))."""
+    def _try(self, prob, X, U, dX, dU, phi, slope, sigma, alphas, ok, A, Bu, K):
+        """Candidates X + α δX, U + α δU for every α in one batched evaluation (with bounds:
+        projected, ``parallel_box.project_candidates``); per member the first acceptable one:
+        ((X, U, F, J, Σ|d|, max|d|) picked, accepted (B,))."""
         s = self.s
         Bn = X.shape[0]
         a = torch.tensor(alphas, dtype=X.dtype, device=X.device)
         na = a.numel()
-        Xc = (X.unsqueeze(0) + a[:, None, None, None] * dX.unsqueeze(0)).flatten(0, 1)
-        Uc = (U.unsqueeze(0) + a[:, None, None, None] * dU.unsqueeze(0)).flatten(0, 1)
+        if prob.box is None:
+            Xc = (X.unsqueeze(0) + a[:, None, None, None] * dX.unsqueeze(0)).flatten(0, 1)
+            Uc = (U.unsqueeze(0) + a[:, None, None, None] * dU.unsqueeze(0)).flatten(0, 1)
+        else:
+            Xc, Uc = (c.flatten(0, 1) for c in project_candidates(
+                X, U, dX, dU, a, A, Bu, K, prob.box.lower, prob.box.upper))
         rep = prob if na == 1 else prob.select(torch.arange(Bn, device=X.device).repeat(na))
         Fc = rep.step_all(Xc, Uc)
         Jc, dsc, dmc = _merit_terms(rep.cost, Xc, Uc, Fc)
