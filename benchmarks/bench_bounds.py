@@ -1,7 +1,8 @@
 """Control bounds |u| <= u_max on the thesis pendulum (benchmarks.problems.pendulum): torch_ilqr
 bounded vs unbounded at one batch, and beside it crocoddyl's SolverBoxFDDP and mpc.pytorch's
 box-DDP (``MPC(u_lower, u_upper)``) on the same bounded problem, all costs re-scored by the
-shared NumPy rollout (``benchmarks.rescore``).  Prints a markdown table.
+shared NumPy rollout (``benchmarks.rescore``).  Prints a markdown table.  ``--time-parallel``
+adds the time-parallel mode (``ILQR(..., time_parallel=True)``) unbounded and bounded rows.
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python -m benchmarks.bench_bounds --batch 1024
 """
@@ -16,7 +17,7 @@ import numpy as np
 from benchmarks import problems, rescore
 
 
-def torch_ilqr(problem, x0, u_max, bounded: bool, tol: float):
+def torch_ilqr(problem, x0, u_max, bounded: bool, tol: float, time_parallel: bool = False):
     import torch
 
     import torch_ilqr as ti
@@ -24,7 +25,8 @@ def torch_ilqr(problem, x0, u_max, bounded: bool, tol: float):
 
     dyn, cost = build(problem)
     bounds = dict(u_lower=-u_max, u_upper=u_max) if bounded else {}
-    solver = ti.ILQR(dyn, cost, tol=tol, line_search=True, max_iter=1000, **bounds)
+    solver = ti.ILQR(dyn, cost, tol=tol, line_search=True, max_iter=1000,
+                     time_parallel=time_parallel, **bounds)
     x = torch.as_tensor(x0)
     U0 = torch.zeros(x.shape[0], problem.horizon, problem.control_dim, dtype=torch.float64)
     start = time.perf_counter()
@@ -82,6 +84,8 @@ def main(argv=None) -> None:
     p.add_argument("--tol", type=float, default=1e-10)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--no-peers", action="store_true", help="torch_ilqr rows only")
+    p.add_argument("--time-parallel", action="store_true",
+                   help="also the time-parallel mode, unbounded and bounded")
     args = p.parse_args(argv)
     problem = problems.pendulum()
     x0 = problem.initial_states(args.batch)
@@ -102,8 +106,16 @@ def main(argv=None) -> None:
     record("torch_ilqr bounded", args.batch,
            lambda: torch_ilqr(problem, x0, args.u_max, True, args.tol))
     xp = x0[: args.peer_batch]
+    if args.time_parallel:
+        record("torch_ilqr time-parallel unbounded", args.batch,
+               lambda: torch_ilqr(problem, x0, args.u_max, False, args.tol, True))
+        record("torch_ilqr time-parallel bounded", args.batch,
+               lambda: torch_ilqr(problem, x0, args.u_max, True, args.tol, True))
     record("torch_ilqr bounded", args.peer_batch,
            lambda: torch_ilqr(problem, xp, args.u_max, True, args.tol))
+    if args.time_parallel:
+        record("torch_ilqr time-parallel bounded", args.peer_batch,
+               lambda: torch_ilqr(problem, xp, args.u_max, True, args.tol, True))
     peers = () if args.no_peers else (
         ("crocoddyl BoxFDDP", lambda: crocoddyl_box_fddp(problem, xp, args.u_max, 1e-16)),
         ("mpc.pytorch box-DDP", lambda: mpc_box_ddp(problem, xp, args.u_max, 1e-8)))
@@ -125,6 +137,10 @@ def main(argv=None) -> None:
     per_iter = float(rows[1][5]) / float(rows[0][5])
     print(f"\nbounded / unbounded at batch {args.batch}: {ratio:.2f}x per problem, "
           f"{per_iter:.2f}x per problem and iteration")
+    if args.time_parallel:
+        print(f"time-parallel bounded / sequential bounded per problem: batch {args.batch} "
+              f"{rows[3][3] / rows[1][3]:.2f}x, batch {args.peer_batch} "
+              f"{rows[5][3] / rows[4][3]:.2f}x")
 
 
 if __name__ == "__main__":
