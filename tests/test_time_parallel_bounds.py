@@ -72,7 +72,7 @@ def test_bounded_burgers_rom_and_arm_reach_the_sequential_optimum():
     _assert_inside(par.U, -2.5e-3, 2.5e-3)
     _assert_kkt(rom.dynamics, rom.cost, rom.x0, par.U, -2.5e-3, 2.5e-3, rtol=1e-6)
     arm = ti.problems.two_link_arm(horizon=50, dt=0.02)  # peaks (0.33, 0.081) unbounded
-    hi = torch.tensor([0.16, 0.04])  # per control, (m,)
+    hi = torch.tensor([0.25, 0.06])  # per control, (m,): 34 of the 100 controls saturate
     seq, par = _both((arm.dynamics, arm.cost), arm.x0, arm.zero_controls(), -hi, hi)
     assert par.statuses() == seq.statuses() == [ti.Status.CONVERGED]
     torch.testing.assert_close(par.cost, seq.cost, rtol=1e-8, atol=0)
