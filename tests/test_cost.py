@@ -98,3 +98,24 @@ def test_sparse_matvec_in_chunks_equals_one_product(monkeypatch):
     torch.testing.assert_close(M.matvec(x), whole, rtol=1e-14, atol=1e-14)
     torch.testing.assert_close(whole, x @ torch.as_tensor(S.toarray()).mT, rtol=1e-12,
                                atol=1e-12)
+
+
+def test_sparse_matvec_scipy_path_equals_autograd_path():
+    """Without autograd the CPU product goes through SciPy's CSR; with a grad-requiring input
+    through index_add_ (differentiable); same values, and the gradient is Sᵀ 1."""
+    import scipy.sparse
+
+    from torch_ilqr import _sparse
+
+    S = scipy.sparse.random(25, 40, density=0.2, random_state=1, format="csr")
+    M = _sparse.SparseMatrix.from_scipy(S)
+    x = torch.randn(3, 17, 40, dtype=torch.float64,
+                    generator=torch.Generator().manual_seed(2)).requires_grad_(True)
+    with torch.no_grad():
+        fast = M.matvec(x)
+    slow = M.matvec(x)
+    torch.testing.assert_close(fast, slow.detach(), rtol=1e-14, atol=1e-14)
+    slow.sum().backward()
+    torch.testing.assert_close(x.grad[0, 0], torch.as_tensor(S.sum(0)).reshape(-1),
+                               rtol=1e-14, atol=1e-14)
+    assert M.matvec(x.detach().float()).dtype == torch.float32

@@ -40,17 +40,35 @@ class SparseMatrix(nn.Module):
 
     def matvec(self, x: Tensor) -> Tensor:
         """S x (..., p) from x (..., n).  The leading dims are processed in chunks so that the
-        temporary (chunk, nnz) products stay below CHUNK_ENTRIES entries (a trajectory of
-        n = 10⁶ states is never copied nnz/n times at once)."""
+        temporaries stay below CHUNK_ENTRIES entries (a trajectory of n = 10⁶ states is never
+        copied nnz/n times at once).  On the CPU, without autograd, by SciPy's CSR product
+        (~3x faster than the index_select/index_add_ path at n = 10⁵, 501 states)."""
         lead, n = x.shape[:-1], x.shape[-1]
         flat = x.reshape(-1, n)
         out = x.new_zeros(flat.shape[0], self.shape[0])
-        step = max(1, CHUNK_ENTRIES // max(self.values.numel(), 1))
+        fast = x.device.type == "cpu" and self.values.device.type == "cpu" and not (
+            torch.is_grad_enabled() and (x.requires_grad or self.values.requires_grad))
+        # SciPy: 8 states at a time (S @ rows.T), the fastest block at n = 10⁵ (cache-sized
+        # transposes)
+        step = 8 if fast else max(1, CHUNK_ENTRIES // max(self.values.numel(), 1))
         for lo in range(0, flat.shape[0], step):
             rows = flat[lo:lo + step]
+            if fast:
+                out[lo:lo + step] = torch.from_numpy(
+                    np.asarray(self._csr() @ rows.detach().numpy().T).T)
+                continue
             prod = self.values * rows.index_select(-1, self.cols)
             out[lo:lo + step].index_add_(-1, self.rows, prod)
         return out.reshape(*lead, self.shape[0])
+
+    def _csr(self) -> scipy.sparse.csr_matrix:
+        """S as SciPy CSR, rebuilt when a buffer changes."""
+        key = tuple((t.data_ptr(), t._version) for t in (self.rows, self.cols, self.values))
+        cached = getattr(self, "_csr_cache", None)
+        if cached is None or cached[0] != key:
+            cached = (key, self.to_scipy())
+            self._csr_cache = cached
+        return cached[1]
 
     def dense(self) -> Tensor:
         out = self.values.new_zeros(self.shape)
