@@ -72,7 +72,10 @@ def test_noise_is_added_to_the_applied_control_and_charged():
     torch.testing.assert_close(out.cost[0], cost.evaluate(out.X, w[None])[0], rtol=0, atol=0)
 
 
-def test_a_blow_up_is_reported_as_inf_cost_with_its_step():
+@pytest.mark.parametrize("block", [None, 1, 3])  # None: one block; else states per block
+def test_a_blow_up_is_reported_as_inf_cost_with_its_step(block, monkeypatch):
+    if block is not None:
+        monkeypatch.setattr(ti.rollout, "BLOCK_ENTRIES", 2 * block)  # B = 2, n = 1
     dyn = ti.DiscreteDynamics(lambda x, u: 1e200 * x + u, state_dim=1, control_dim=1)
     cost = ti.QuadraticCost(torch.eye(1), torch.eye(1), torch.eye(1))
     out = simulate(dyn, torch.tensor([[1.0], [0.0]]), AffinePolicy(torch.zeros(4, 1)),

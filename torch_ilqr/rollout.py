@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from torch_ilqr._validation import as_tensor, batch_inputs
-from torch_ilqr.cost import QuadraticCost
+from torch_ilqr.cost import BLOCK_ENTRIES, QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
 from torch_ilqr.lqr import backward_pass
 
@@ -122,7 +122,12 @@ class Rollout:
     @classmethod
     def of(cls, X: Tensor, U: Tensor, cost: QuadraticCost | None = None) -> Rollout:
         """The Rollout of a trajectory X (B, N+1, n), U (B, N, m), with ``cost`` evaluated."""
-        bad = ~torch.isfinite(X).all(-1)  # (B, N+1)
+        # (B, N+1), over blocks of steps: isfinite of a float tensor makes temporaries the
+        # size of its input (at n = 10⁶, N = 500: 4 GB more at once)
+        bad = torch.empty(X.shape[:-1], dtype=torch.bool, device=X.device)
+        steps = max(1, BLOCK_ENTRIES // max(X.shape[0] * X.shape[-1], 1))
+        for k in range(0, X.shape[1], steps):
+            bad[:, k:k + steps] = ~torch.isfinite(X[:, k:k + steps]).all(-1)
         finite = ~bad.any(-1)
         first = torch.where(finite, torch.full_like(finite, -1, dtype=torch.long),
                             bad.to(torch.int8).argmax(-1))
