@@ -22,8 +22,9 @@ import warnings
 import torch
 from torch import Tensor
 
+from torch_ilqr._adjoint import adjoint_lq, affine_sweep, matvec
 from torch_ilqr._sparse import SparseMatrix, to_dense
-from torch_ilqr.lqr import Jacobians, _backward, augment, augmented_riccati_step
+from torch_ilqr.lqr import Jacobians, _backward
 from torch_ilqr.result import ILQRResult, Status
 
 NONCONVERGED = ("nan", "zero")
@@ -136,65 +137,12 @@ def _dense(M) -> Tensor:
 
 def costates(cost, X: Tensor, U: Tensor, A: Tensor, Bu: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """λ_1..λ_N (B, N, n), λ_0 (B, n) and the control-stationarity residual (B, N, m)
-    ∇_u l_k + B_kᵀ λ_{k+1} (zero at an exact optimum)."""
+    ∇_u l_k + B_kᵀ λ_{k+1} (zero at an exact optimum; minus the bound multiplier at an active
+    bound).  λ_N = ∇l_N, λ_k = ∇_x l_k + A_kᵀ λ_{k+1}."""
     qx, ru, sN = (2.0 * t.detach() for t in cost.gradients(X, U))
-    N = U.shape[1]
-    lam = [None] * N
-    lam_next = sN
-    for k in reversed(range(N)):
-        lam[k] = lam_next
-        lam_next = qx[:, k] + (A[:, k].mT @ lam_next.unsqueeze(-1)).squeeze(-1)
-    lam = torch.stack(lam, dim=1)
-    residual = ru + (Bu.mT @ lam.unsqueeze(-1)).squeeze(-1)
-    return lam, lam_next, residual
-
-
-def adjoint_lq(H: Tensor, HN: Tensor, A: Tensor, Bu: Tensor, gX: Tensor, gU: Tensor):
-    """Solve the adjoint LQ problem (module docstring), batched over members.
-
-    H (B, N, n+m, n+m), HN (B, n, n) or (n, n), A (B, N, n, n), Bu (B, N, n, m),
-    gX (B, N+1, n), gU (B, N, m).  Returns w_x (B, N+1, n) (w_x0 = 0), w_u (B, N, m),
-    ν (B, N, n) (ν[:, k] = ν_{k+1}) and ok (B,) (every Q_uu positive definite: the second-order
-    sufficient condition held).
-    """
-    Bn, N, m = gU.shape
-    n = gX.shape[-1]
-    S = gX.new_zeros(Bn, 1 + n, 1 + n)
-    S[:, 0, 1:] = -gX[:, N]
-    S[:, 1:, 0] = -gX[:, N]
-    S[:, 1:, 1:] = HN
-    L = torch.nn.functional.pad(H, (1, 0, 1, 0))
-    g = torch.cat([gX[:, :N], gU], dim=-1)
-    L[..., 0, 1:] = -g
-    L[..., 1:, 0] = -g
-    F = augment(A, Bu)
-    gains = [None] * N
-    ok = torch.ones(Bn, dtype=torch.bool, device=gX.device)
-    for k in reversed(range(N)):
-        st = augmented_riccati_step(S, F[:, k], L[:, k])
-        gains[k], S = st.G, st.S
-        ok &= st.ok
-    G = torch.stack(gains, dim=1)  # (B, N, m, 1+n) [k | K]
-    # closed loop w_x{k+1} = [B_k k_k | A_k + B_k K_k] [1; w_xk]: one product per step
-    P = Bu @ G
-    P[..., 1:] += A
-    Ps = P.unbind(1)
-    wx = [gX.new_zeros(Bn, n)]
-    one = gX.new_ones(Bn, 1)
-    for k in range(N):
-        wx.append((Ps[k] @ torch.cat([one, wx[-1]], dim=-1).unsqueeze(-1)).squeeze(-1))
-    wx = torch.stack(wx, 1)
-    wu = G[..., 0] + (G[..., 1:] @ wx[:, :N].unsqueeze(-1)).squeeze(-1)
-    # multipliers ν_k = H_k,x [w_x; w_u] − ḡ_Xk + A_kᵀ ν_{k+1}: the first two terms at once
-    z = torch.cat([wx[:, :N], wu], dim=-1)
-    c = (H[:, :, :n] @ z.unsqueeze(-1)).squeeze(-1) - gX[:, :N]
-    At = A.mT.unbind(1)
-    nu = [None] * N
-    nxt = (HN @ wx[:, N].unsqueeze(-1)).squeeze(-1) - gX[:, N]
-    for k in reversed(range(N)):
-        nu[k] = nxt
-        nxt = c[:, k] + (At[k] @ nxt.unsqueeze(-1)).squeeze(-1)
-    return wx, wu, torch.stack(nu, 1), ok
+    lam = affine_sweep(A.mT, qx, sN, reverse=True)
+    residual = ru + matvec(Bu.mT, lam[:, 1:])
+    return lam[:, 1:], lam[:, 0], residual
 
 
 # -- the autograd node ------------------------------------------------------------------------
@@ -260,17 +208,30 @@ def implicit_vjp(solver, x0: Tensor, X: Tensor, U: Tensor, status: Tensor, gX: T
         Xin = X[:, :N].detach().requires_grad_(True)
         Uin = U.detach().requires_grad_(True)
         Xfull = torch.cat([Xin, X[:, N:].detach()], dim=1)
-        F = phi(Xin, Uin)
-        h = cost.running(Xin, Uin).sum() + (lam * F).sum()
+        h = cost.running(Xin, Uin).sum()
+        if _any_of(params, solver.dynamics):
+            F = phi(Xin, Uin)
+            h = h + (lam * F).sum()
+        else:  # the dynamics terms of T and ℒ do not depend on θ: leave them out
+            F = None
         hx, hu = torch.autograd.grad(h, (Xin, Uin), create_graph=True)
         _, _, sN = cost.gradients(Xfull, Uin)
         T = ((hx * wx[:, :N]).sum((-1, -2)) + (hu * wu).sum((-1, -2))
-             + (nu * F).sum((-1, -2)) + 2.0 * (sN * wx[:, N]).sum(-1))
-        lagr = cost.evaluate(Xfull, Uin) + (lam * F).sum((-1, -2))
+             + 2.0 * (sN * wx[:, N]).sum(-1))
+        lagr = cost.evaluate(Xfull, Uin)
+        if F is not None:
+            T = T + (nu * F).sum((-1, -2))
+            lagr = lagr + (lam * F).sum((-1, -2))
         total = (gJ * lagr - T).sum()
         grads = torch.autograd.grad(total, params, allow_unused=True)
     return gx0, [torch.zeros_like(p) if g is None else g
                  for p, g in zip(params, grads, strict=True)]
+
+
+def _any_of(params: list[Tensor], module) -> bool:
+    """True when one of ``params`` is a parameter or buffer of ``module``."""
+    ids = {id(t) for t in list(module.parameters()) + list(module.buffers())}
+    return any(id(p) in ids for p in params)
 
 
 def _mask(t: Tensor, bad: Tensor, fill: float) -> Tensor:
