@@ -25,12 +25,12 @@ def test_time_parallel_rejects_bounds_and_autodiff_costs(pendulum):
         ti.ILQR(dyn, ti.AutodiffCost.from_quadratic(cost), time_parallel=True)
 
 
-def test_gradients_reject_bounds_but_no_grad_solves_run(pendulum):
+def test_gradients_reject_autodiff_costs_but_no_grad_solves_run(pendulum):
     dyn, cost = pendulum
-    solver = ti.ILQR(dyn, cost, line_search=True, u_lower=-5.0, u_upper=5.0)
+    solver = ti.ILQR(dyn, ti.AutodiffCost.from_quadratic(cost), line_search=True)
     x0 = torch.tensor([math.pi, 0.0], dtype=torch.float64, requires_grad=True)
-    with pytest.raises(ValueError, match="gradients through ILQR.solve.*u_lower"):
+    with pytest.raises(ValueError, match="gradients through ILQR.solve.*AutodiffCost"):
         solver.solve(x0, torch.zeros(50, 1, dtype=torch.float64))
     with torch.no_grad():
         res = solver.solve(x0, torch.zeros(50, 1, dtype=torch.float64))
-    assert bool(res.U.abs().max() <= 5.0)
+    assert bool(res.ok().all())

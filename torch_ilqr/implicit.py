@@ -24,6 +24,7 @@ from torch import Tensor
 
 from torch_ilqr._adjoint import adjoint_lq, affine_sweep, matvec
 from torch_ilqr._sparse import SparseMatrix, to_dense
+from torch_ilqr.bounds import ControlBounds
 from torch_ilqr.lqr import Jacobians, _backward
 from torch_ilqr.result import ILQRResult, Status
 
@@ -187,7 +188,8 @@ def implicit_vjp(solver, x0: Tensor, X: Tensor, U: Tensor, status: Tensor, gX: T
         phi = step_surrogate(dyn, X, U, A)
         H = lagrangian_hessian(phi, cost, X, U, lam, quadratic=_quadratic_step(dyn))
         HN = 2.0 * _dense(cost.Qf)
-        wx, wu, nu, ok = adjoint_lq(H, HN, A, Bu, gX.detach(), gU.detach())
+        wx, wu, nu, ok = adjoint_lq(H, HN, A, Bu, gX.detach(), gU.detach(),
+                                    fixed_controls(solver, U))
         bad = (status != int(Status.CONVERGED)) | ~ok
         if bool(bad.any()):
             warnings.warn(f"implicit gradients: {int(bad.sum())} member(s) did not converge "
@@ -228,6 +230,20 @@ def implicit_vjp(solver, x0: Tensor, X: Tensor, U: Tensor, status: Tensor, gX: T
                  for p, g in zip(params, grads, strict=True)]
 
 
+def fixed_controls(solver, U: Tensor) -> Tensor | None:
+    """(B, N, m) bool: the controls at a bound of ``solver.bounds`` (None without bounds).
+
+    At a KKT point of the box-constrained problem a control strictly at its bound (nonzero
+    multiplier) stays there under small perturbations, so its derivative is zero and the
+    adjoint LQ drops it.  A control at its bound with a zero multiplier (weakly active) is
+    fixed too: its derivative is one-sided, and this is the side where it stays at the bound
+    (docs/differentiable.md)."""
+    box = ControlBounds.resolve(solver.bounds, U.detach())
+    if box is None:
+        return None
+    return (U.detach() <= box.lower) | (U.detach() >= box.upper)
+
+
 def _any_of(params: list[Tensor], module) -> bool:
     """True when one of ``params`` is a parameter or buffer of ``module``."""
     ids = {id(t) for t in list(module.parameters()) + list(module.buffers())}
@@ -253,7 +269,8 @@ def attach(solver, result: ILQRResult, x0: Tensor) -> ILQRResult:
 # -- unrolled gradients, for comparison -------------------------------------------------------
 def unrolled(solver, x0: Tensor, U: Tensor, iterations: int) -> tuple[Tensor, Tensor, Tensor]:
     """X, U, J after ``iterations`` full iLQR steps from U (B, N, m) with autograd recording
-    every one (Gauss–Newton backward pass, Algorithm 1 without line search).
+    every one (Gauss–Newton backward pass, Algorithm 1 without line search; with the solver's
+    control bounds, the box-QP backward pass and clamped forward pass).
 
     Start from a detached converged U to differentiate through the last k iterations, or from
     the initial guess to unroll the whole solve.  x0 (B, n).
@@ -262,9 +279,10 @@ def unrolled(solver, x0: Tensor, U: Tensor, iterations: int) -> tuple[Tensor, Te
 
     dyn, cost = solver.dynamics, solver.cost.like(x0)
     U = U.detach()
+    box = ControlBounds.resolve(solver.bounds, U)
     X = dyn.rollout(x0, U)
     for _ in range(int(iterations)):
         jac = Jacobians(*dyn.linearize(X, U))
-        bw = _backward(jac, X, U, cost, None)
-        X, U = _forward(dyn, X, U, bw.G, 1.0, None)
+        bw = _backward(jac, X, U, cost, None, box)
+        X, U = _forward(dyn, X, U, bw.G, 1.0, None, box)
     return X, U, cost.evaluate(X, U)
