@@ -1,7 +1,6 @@
 """Implicit gradients through solves with control bounds: active controls are fixed and the
 adjoint LQ drops them (torch_ilqr/implicit.py, docs/differentiable.md)."""
 
-import pytest
 import torch
 from torch import nn
 
