@@ -37,11 +37,12 @@ def _polish(solver, x0, U, iters=10):
     return SimpleNamespace(X=shape(X), U=shape(U), cost=shape(J))
 
 
-def check_fd(solver, x0, U0, tensors, h=1e-5, rtol=1e-7, seed=0):
-    """Directional central differences of polished re-solves against the implicit gradient,
-    for x0 and every tensor in ``tensors`` (leaves requiring grad); returns relative errors."""
+def check_fd(solver, x0, U0, tensors, h=1e-5, rtol=1e-7, seed=0, polish=10):
+    """Directional central differences of polished re-solves (``polish`` Gauss–Newton steps)
+    against the implicit gradient, for x0 and every tensor in ``tensors`` (leaves requiring
+    grad); returns relative errors."""
     x0 = x0.detach().clone().requires_grad_(True)
-    Up = _polish(solver, x0.detach(), solver.solve(x0.detach(), U0).U).U
+    Up = _polish(solver, x0.detach(), solver.solve(x0.detach(), U0).U, polish).U
     res = solver.solve(x0, Up)
     assert bool(res.ok().all()), res.summary()
     w = _loss_weights(res, seed)
@@ -59,7 +60,7 @@ def check_fd(solver, x0, U0, tensors, h=1e-5, rtol=1e-7, seed=0):
         for s in (1, -1):
             with torch.no_grad():
                 t.add_(s * h * d)
-                r = _polish(solver, x0.detach(), solver.solve(x0.detach(), Up).U)
+                r = _polish(solver, x0.detach(), solver.solve(x0.detach(), Up).U, polish)
                 t.sub_(s * h * d)
             vals.append(float(_loss(r, w)))
         fd = (vals[0] - vals[1]) / (2 * h)

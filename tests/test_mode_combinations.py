@@ -1,6 +1,5 @@
 """Solver features that do not combine yet fail loudly instead of silently dropping one."""
 
-import math
 
 import pytest
 import torch
@@ -23,14 +22,3 @@ def test_time_parallel_rejects_bounds_and_autodiff_costs(pendulum):
         ti.ILQR(dyn, cost, time_parallel=True, u_lower=-5.0, u_upper=5.0)
     with pytest.raises(ValueError, match="time_parallel=True.*AutodiffCost"):
         ti.ILQR(dyn, ti.AutodiffCost.from_quadratic(cost), time_parallel=True)
-
-
-def test_gradients_reject_autodiff_costs_but_no_grad_solves_run(pendulum):
-    dyn, cost = pendulum
-    solver = ti.ILQR(dyn, ti.AutodiffCost.from_quadratic(cost), line_search=True)
-    x0 = torch.tensor([math.pi, 0.0], dtype=torch.float64, requires_grad=True)
-    with pytest.raises(ValueError, match="gradients through ILQR.solve.*AutodiffCost"):
-        solver.solve(x0, torch.zeros(50, 1, dtype=torch.float64))
-    with torch.no_grad():
-        res = solver.solve(x0, torch.zeros(50, 1, dtype=torch.float64))
-    assert bool(res.ok().all())

@@ -25,6 +25,7 @@ from torch import Tensor
 from torch_ilqr._adjoint import adjoint_lq, affine_sweep, matvec
 from torch_ilqr._sparse import SparseMatrix, to_dense
 from torch_ilqr.bounds import ControlBounds
+from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.lqr import Jacobians, _backward
 from torch_ilqr.result import ILQRResult, Status
 
@@ -33,10 +34,13 @@ NONCONVERGED = ("nan", "zero")
 
 # -- which inputs carry gradients ------------------------------------------------------------
 def grad_inputs(solver) -> list[Tensor]:
-    """Tensors of the solver's cost and dynamics (parameters and buffers) that require grad."""
+    """Tensors of the solver's cost and dynamics (parameters and buffers, an AutodiffCost's
+    ``running_params`` and ``terminal_params``) that require grad."""
     seen, out = set(), []
+    extra = (tuple(getattr(solver.cost, "running_params", ()))
+             + tuple(getattr(solver.cost, "terminal_params", ())))
     for mod in (solver.cost, solver.dynamics):
-        for t in list(mod.parameters()) + list(mod.buffers()):
+        for t in list(mod.parameters()) + list(mod.buffers()) + list(extra):
             if t.requires_grad and id(t) not in seen:
                 seen.add(id(t))
                 out.append(t)
@@ -97,10 +101,34 @@ def lagrangian_hessian(phi, cost, X: Tensor, U: Tensor, lam: Tensor, *,
         H = torch.einsum("bki,bijl->bkjl", lam, Hi)
     else:
         H = _curvature(phi, Xk, Uk, lam)
-    Q, R = _dense(cost.Q), _dense(cost.R)
-    H[..., :n, :n] += 2.0 * (Q.unsqueeze(1) if Q.ndim == 3 else Q)
-    H[..., n:, n:] += 2.0 * (R.unsqueeze(1) if R.ndim == 3 else R)
+    if isinstance(cost, QuadraticCost):
+        Q, R = _dense(cost.Q), _dense(cost.R)
+        H[..., :n, :n] += 2.0 * (Q.unsqueeze(1) if Q.ndim == 3 else Q)
+        H[..., n:, n:] += 2.0 * (R.unsqueeze(1) if R.ndim == 3 else R)
+    else:  # the exact Hessian of ℓ (the solver's model may be PSD-clipped or Gauss–Newton)
+        H += _curvature(lambda x, u: cost.running(x, u).unsqueeze(-1), Xk, Uk,
+                        X.new_ones(B, N, 1))
     return H
+
+
+def terminal_hessian(cost, X: Tensor) -> Tensor:
+    """∇²l_N: 2 Q_f ((n, n) or (B, n, n)) for a QuadraticCost, else (B, n, n) by autograd."""
+    if isinstance(cost, QuadraticCost):
+        return 2.0 * _dense(cost.Qf)
+    xN = X[:, -1:].detach()
+    return _curvature(lambda x, u: cost.terminal(x[:, 0])[:, None, None], xN,
+                      xN.new_zeros(*xN.shape[:2], 0), xN.new_ones(xN.shape[0], 1, 1))[:, 0]
+
+
+def cost_gradients(cost, X: Tensor, U: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """∇_x l_k (B, N, n), ∇_u l_k (B, N, m), ∇l_N (B, n) (full scale) at (X, U)."""
+    if isinstance(cost, QuadraticCost):
+        return tuple(2.0 * t.detach() for t in cost.gradients(X, U))
+    with torch.enable_grad():
+        x, u = X.detach().requires_grad_(True), U.detach().requires_grad_(True)
+        gx, gu = torch.autograd.grad(cost.evaluate(x, u).sum(), (x, u))
+    N = U.shape[1]
+    return gx[:, :N], gu, gx[:, N]
 
 
 def _curvature(phi, Xk: Tensor, Uk: Tensor, lam: Tensor) -> Tensor:
@@ -113,8 +141,9 @@ def _curvature(phi, Xk: Tensor, Uk: Tensor, lam: Tensor) -> Tensor:
     n, m = Xk.shape[-1], Uk.shape[-1]
     with torch.enable_grad():
         x, u = Xk.detach().requires_grad_(True), Uk.detach().requires_grad_(True)
-        gx, gu = torch.autograd.grad((lam * phi(x, u)).sum(), (x, u), create_graph=True)
-        g = torch.cat([gx, gu], dim=-1)
+        gx, gu = torch.autograd.grad((lam * phi(x, u)).sum(), (x, u), create_graph=True,
+                                     allow_unused=True)
+        g = torch.cat([gx, torch.zeros_like(u) if gu is None else gu], dim=-1)
         rows = []
         for j in range(n + m):
             hx, hu = torch.autograd.grad(g[..., j].sum(), (x, u), retain_graph=j < n + m - 1,
@@ -140,7 +169,7 @@ def costates(cost, X: Tensor, U: Tensor, A: Tensor, Bu: Tensor) -> tuple[Tensor,
     """λ_1..λ_N (B, N, n), λ_0 (B, n) and the control-stationarity residual (B, N, m)
     ∇_u l_k + B_kᵀ λ_{k+1} (zero at an exact optimum; minus the bound multiplier at an active
     bound).  λ_N = ∇l_N, λ_k = ∇_x l_k + A_kᵀ λ_{k+1}."""
-    qx, ru, sN = (2.0 * t.detach() for t in cost.gradients(X, U))
+    qx, ru, sN = cost_gradients(cost, X, U)
     lam = affine_sweep(A.mT, qx, sN, reverse=True)
     residual = ru + matvec(Bu.mT, lam[:, 1:])
     return lam[:, 1:], lam[:, 0], residual
@@ -187,7 +216,7 @@ def implicit_vjp(solver, x0: Tensor, X: Tensor, U: Tensor, status: Tensor, gX: T
         lam, lam0, _ = costates(cost, X, U, A, Bu)
         phi = step_surrogate(dyn, X, U, A)
         H = lagrangian_hessian(phi, cost, X, U, lam, quadratic=_quadratic_step(dyn))
-        HN = 2.0 * _dense(cost.Qf)
+        HN = terminal_hessian(cost, X)
         wx, wu, nu, ok = adjoint_lq(H, HN, A, Bu, gX.detach(), gU.detach(),
                                     fixed_controls(solver, U))
         bad = (status != int(Status.CONVERGED)) | ~ok
@@ -207,23 +236,18 @@ def implicit_vjp(solver, x0: Tensor, X: Tensor, U: Tensor, status: Tensor, gX: T
     if not params:
         return gx0, []
     with torch.enable_grad():
-        Xin = X[:, :N].detach().requires_grad_(True)
+        Xin = X.detach().requires_grad_(True)
         Uin = U.detach().requires_grad_(True)
-        Xfull = torch.cat([Xin, X[:, N:].detach()], dim=1)
-        h = cost.running(Xin, Uin).sum()
+        lagr = cost.evaluate(Xin, Uin)
         if _any_of(params, solver.dynamics):
-            F = phi(Xin, Uin)
-            h = h + (lam * F).sum()
+            F = phi(Xin[:, :N], Uin)
+            lagr = lagr + (lam * F).sum((-1, -2))
         else:  # the dynamics terms of T and ℒ do not depend on θ: leave them out
             F = None
-        hx, hu = torch.autograd.grad(h, (Xin, Uin), create_graph=True)
-        _, _, sN = cost.gradients(Xfull, Uin)
-        T = ((hx * wx[:, :N]).sum((-1, -2)) + (hu * wu).sum((-1, -2))
-             + 2.0 * (sN * wx[:, N]).sum(-1))
-        lagr = cost.evaluate(Xfull, Uin)
+        hx, hu = torch.autograd.grad(lagr.sum(), (Xin, Uin), create_graph=True)
+        T = (hx * wx).sum((-1, -2)) + (hu * wu).sum((-1, -2))
         if F is not None:
             T = T + (nu * F).sum((-1, -2))
-            lagr = lagr + (lam * F).sum((-1, -2))
         total = (gJ * lagr - T).sum()
         grads = torch.autograd.grad(total, params, allow_unused=True)
     return gx0, [torch.zeros_like(p) if g is None else g

@@ -194,10 +194,6 @@ class ILQR(nn.Module):
         carry implicit gradients (``torch_ilqr.implicit``, docs/differentiable.md).
         """
         grad = implicit.needs_grad(self, x0)
-        if grad and not isinstance(self.cost, QuadraticCost):
-            raise ValueError("gradients through ILQR.solve support a QuadraticCost only (an "
-                             "AutodiffCost given); call solve under torch.no_grad() or detach "
-                             "the inputs")
         result, unbatched = self._solve(x0, U0, logger, progress)
         if grad:
             result = implicit.attach(self, result, x0)
