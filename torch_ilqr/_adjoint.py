@@ -115,19 +115,20 @@ def _riccati_general(H: Tensor, HN: Tensor, A: Tensor, Bu: Tensor, g: Tensor,
     """Gains [k | K] (B, N, m, 1+n) and ok (B,) of the augmented Riccati sweep
     (``lqr.augmented_riccati_step`` without shift or box): with F̃ = augment(A_k, B_k) and
     L = [[0, −ḡ_kᵀ], [−ḡ_k, H_k]], H̃ = F̃ᵀ S F̃ + L, G = −Q_uu⁻¹ H̃_ux̃ and
-    S ← H̃_x̃x̃ − H̃_ux̃ᵀ Q_uu⁻¹ H̃_ux̃, from S = [[0, −ḡ_Nᵀ], [−ḡ_N, H_N]].  g (B, N, n+m)."""
+    S ← H̃_x̃x̃ − H̃_ux̃ᵀ Q_uu⁻¹ H̃_ux̃, from S = [[0, −ḡ_Nᵀ], [−ḡ_N, H_N]].  g (B, N, n+m).
+    F̃ and L are built per step: for larger n and m the all-steps copies cost more memory
+    traffic than the per-step ops."""
     Bn, N, m = Bu.shape[0], Bu.shape[1], Bu.shape[-1]
     n1 = A.shape[-1] + 1
     S = _terminal(HN, gN)
-    Ft = augment(A, Bu).transpose(0, 1).contiguous()
-    FtT = Ft.mT.contiguous()
-    Lt = torch.nn.functional.pad(H.transpose(0, 1), (1, 0, 1, 0))
-    Lt[..., 0, 1:] = -g.transpose(0, 1)
-    Lt[..., 1:, 0] = -g.transpose(0, 1)
     G = A.new_empty(N, Bn, m, n1)
     ok = torch.ones(Bn, dtype=torch.bool, device=A.device)
     for k in reversed(range(N)):
-        Hk = torch.baddbmm(Lt[k], FtT[k], S @ Ft[k])
+        F = augment(A[:, k], Bu[:, k])
+        L = torch.nn.functional.pad(H[:, k], (1, 0, 1, 0))
+        L[:, 0, 1:] = -g[:, k]
+        L[:, 1:, 0] = -g[:, k]
+        Hk = torch.baddbmm(L, F.mT, S @ F)
         rhs = Hk[:, n1:, :n1]
         chol, info = torch.linalg.cholesky_ex(Hk[:, n1:, n1:])
         torch.cholesky_solve(rhs, chol, out=G[k])
