@@ -8,10 +8,12 @@ costate-weighted second derivatives of the dynamics, by double-backward autograd
 (member, step) pairs) gives the adjoint w = (w_x, w_u, ν):
     min Σ_k ½ [w_x; w_u]ᵀ H_k [w_x; w_u] − ḡ_kᵀ [w_x; w_u] + ½ w_xNᵀ 2Q_f w_xN − ḡ_XNᵀ w_xN
     s.t. w_x{k+1} = A_k w_xk + B_k w_uk,  w_x0 = 0,
-solved by one Riccati sweep batched over members.  Then θ̄ = −∂_θ (wᵀ ∇_z ℒ) + ḡ_J ∂_θ ℒ
-(one double-backward autograd call over all steps); x0 has a closed form.  The Gauss–Newton
-model iLQR iterates with (no second derivatives of f) would give wrong gradients for
-nonlinear dynamics.  See docs/differentiable.md.
+solved by one Riccati sweep batched over members (``_adjoint``).  Then
+θ̄ = −∂_θ (wᵀ ∇_z ℒ) + ḡ_J ∂_θ ℒ (one double-backward autograd call over all steps); x0 has a
+closed form.  With control bounds the controls at a bound are fixed (w_u = 0, dropped from the
+adjoint LQ); with an ``AutodiffCost`` the cost's exact Hessian comes from autograd.  The
+Gauss–Newton model iLQR iterates with (no second derivatives of f) would give wrong gradients
+for nonlinear dynamics.  See docs/differentiable.md.
 """
 
 from __future__ import annotations
