@@ -290,3 +290,16 @@ def test_quadratic_fast_curvature_equals_the_general_one_and_fd():
     slow = implicit.lagrangian_hessian(dyn.step, cost, X, U, lam, quadratic=False)
     torch.testing.assert_close(fast, slow, rtol=1e-12, atol=1e-12)
     check_fd(ti.ILQR(dyn, rom.cost, **TOL), rom.x0, rom.zero_controls(), [s.G.G3])
+
+
+def test_time_parallel_solve_gradients_equal_sequential():
+    """The backward needs only the converged X, U: a time_parallel=True solve's x0-gradient
+    equals the sequential one to the solutions' accuracy (measured 6e-10; rtol 1e-8)."""
+    p = problems.pendulum(horizon=40, dt=0.025, r=1e-2)
+    x0 = p.x0.clone().requires_grad_(True)
+    grads = []
+    for tp in (False, True):
+        res = ti.ILQR(p.dynamics, p.cost, time_parallel=tp, **TOL).solve(x0, p.zero_controls())
+        assert bool(res.ok().all())
+        grads.append(torch.autograd.grad(_loss(res, _loss_weights(res)), x0)[0])
+    torch.testing.assert_close(grads[1], grads[0], rtol=1e-8, atol=0.0)
