@@ -37,11 +37,12 @@ def _polish(solver, x0, U, iters=10):
     return SimpleNamespace(X=shape(X), U=shape(U), cost=shape(J))
 
 
-def check_fd(solver, x0, U0, tensors, h=1e-5, rtol=1e-7, seed=0):
-    """Directional central differences of polished re-solves against the implicit gradient,
-    for x0 and every tensor in ``tensors`` (leaves requiring grad); returns relative errors."""
+def check_fd(solver, x0, U0, tensors, h=1e-5, rtol=1e-7, seed=0, polish=10):
+    """Directional central differences of polished re-solves (``polish`` Gauss–Newton steps)
+    against the implicit gradient, for x0 and every tensor in ``tensors`` (leaves requiring
+    grad); returns relative errors."""
     x0 = x0.detach().clone().requires_grad_(True)
-    Up = _polish(solver, x0.detach(), solver.solve(x0.detach(), U0).U).U
+    Up = _polish(solver, x0.detach(), solver.solve(x0.detach(), U0).U, polish).U
     res = solver.solve(x0, Up)
     assert bool(res.ok().all()), res.summary()
     w = _loss_weights(res, seed)
@@ -59,7 +60,7 @@ def check_fd(solver, x0, U0, tensors, h=1e-5, rtol=1e-7, seed=0):
         for s in (1, -1):
             with torch.no_grad():
                 t.add_(s * h * d)
-                r = _polish(solver, x0.detach(), solver.solve(x0.detach(), Up).U)
+                r = _polish(solver, x0.detach(), solver.solve(x0.detach(), Up).U, polish)
                 t.sub_(s * h * d)
             vals.append(float(_loss(r, w)))
         fd = (vals[0] - vals[1]) / (2 * h)
@@ -289,3 +290,16 @@ def test_quadratic_fast_curvature_equals_the_general_one_and_fd():
     slow = implicit.lagrangian_hessian(dyn.step, cost, X, U, lam, quadratic=False)
     torch.testing.assert_close(fast, slow, rtol=1e-12, atol=1e-12)
     check_fd(ti.ILQR(dyn, rom.cost, **TOL), rom.x0, rom.zero_controls(), [s.G.G3])
+
+
+def test_time_parallel_solve_gradients_equal_sequential():
+    """The backward needs only the converged X, U: a time_parallel=True solve's x0-gradient
+    equals the sequential one to the solutions' accuracy (measured 6e-10; rtol 1e-8)."""
+    p = problems.pendulum(horizon=40, dt=0.025, r=1e-2)
+    x0 = p.x0.clone().requires_grad_(True)
+    grads = []
+    for tp in (False, True):
+        res = ti.ILQR(p.dynamics, p.cost, time_parallel=tp, **TOL).solve(x0, p.zero_controls())
+        assert bool(res.ok().all())
+        grads.append(torch.autograd.grad(_loss(res, _loss_weights(res)), x0)[0])
+    torch.testing.assert_close(grads[1], grads[0], rtol=1e-8, atol=0.0)

@@ -8,10 +8,12 @@ costate-weighted second derivatives of the dynamics, by double-backward autograd
 (member, step) pairs) gives the adjoint w = (w_x, w_u, ν):
     min Σ_k ½ [w_x; w_u]ᵀ H_k [w_x; w_u] − ḡ_kᵀ [w_x; w_u] + ½ w_xNᵀ 2Q_f w_xN − ḡ_XNᵀ w_xN
     s.t. w_x{k+1} = A_k w_xk + B_k w_uk,  w_x0 = 0,
-solved by one Riccati sweep batched over members.  Then θ̄ = −∂_θ (wᵀ ∇_z ℒ) + ḡ_J ∂_θ ℒ
-(one double-backward autograd call over all steps); x0 has a closed form.  The Gauss–Newton
-model iLQR iterates with (no second derivatives of f) would give wrong gradients for
-nonlinear dynamics.  See docs/differentiable.md.
+solved by one Riccati sweep batched over members (``_adjoint``).  Then
+θ̄ = −∂_θ (wᵀ ∇_z ℒ) + ḡ_J ∂_θ ℒ (one double-backward autograd call over all steps); x0 has a
+closed form.  With control bounds the controls at a bound are fixed (w_u = 0, dropped from the
+adjoint LQ); with an ``AutodiffCost`` the cost's exact Hessian comes from autograd.  The
+Gauss–Newton model iLQR iterates with (no second derivatives of f) would give wrong gradients
+for nonlinear dynamics.  See docs/differentiable.md.
 """
 
 from __future__ import annotations
@@ -22,8 +24,11 @@ import warnings
 import torch
 from torch import Tensor
 
+from torch_ilqr._adjoint import adjoint_lq, affine_sweep, matvec
 from torch_ilqr._sparse import SparseMatrix, to_dense
-from torch_ilqr.lqr import Jacobians, _backward, augment, augmented_riccati_step
+from torch_ilqr.bounds import ControlBounds
+from torch_ilqr.cost import QuadraticCost
+from torch_ilqr.lqr import Jacobians, _backward
 from torch_ilqr.result import ILQRResult, Status
 
 NONCONVERGED = ("nan", "zero")
@@ -31,10 +36,13 @@ NONCONVERGED = ("nan", "zero")
 
 # -- which inputs carry gradients ------------------------------------------------------------
 def grad_inputs(solver) -> list[Tensor]:
-    """Tensors of the solver's cost and dynamics (parameters and buffers) that require grad."""
+    """Tensors of the solver's cost and dynamics (parameters and buffers, an AutodiffCost's
+    ``running_params`` and ``terminal_params``) that require grad."""
     seen, out = set(), []
+    extra = (tuple(getattr(solver.cost, "running_params", ()))
+             + tuple(getattr(solver.cost, "terminal_params", ())))
     for mod in (solver.cost, solver.dynamics):
-        for t in list(mod.parameters()) + list(mod.buffers()):
+        for t in list(mod.parameters()) + list(mod.buffers()) + list(extra):
             if t.requires_grad and id(t) not in seen:
                 seen.add(id(t))
                 out.append(t)
@@ -95,10 +103,34 @@ def lagrangian_hessian(phi, cost, X: Tensor, U: Tensor, lam: Tensor, *,
         H = torch.einsum("bki,bijl->bkjl", lam, Hi)
     else:
         H = _curvature(phi, Xk, Uk, lam)
-    Q, R = _dense(cost.Q), _dense(cost.R)
-    H[..., :n, :n] += 2.0 * (Q.unsqueeze(1) if Q.ndim == 3 else Q)
-    H[..., n:, n:] += 2.0 * (R.unsqueeze(1) if R.ndim == 3 else R)
+    if isinstance(cost, QuadraticCost):
+        Q, R = _dense(cost.Q), _dense(cost.R)
+        H[..., :n, :n] += 2.0 * (Q.unsqueeze(1) if Q.ndim == 3 else Q)
+        H[..., n:, n:] += 2.0 * (R.unsqueeze(1) if R.ndim == 3 else R)
+    else:  # the exact Hessian of ℓ (the solver's model may be PSD-clipped or Gauss–Newton)
+        H += _curvature(lambda x, u: cost.running(x, u).unsqueeze(-1), Xk, Uk,
+                        X.new_ones(B, N, 1))
     return H
+
+
+def terminal_hessian(cost, X: Tensor) -> Tensor:
+    """∇²l_N: 2 Q_f ((n, n) or (B, n, n)) for a QuadraticCost, else (B, n, n) by autograd."""
+    if isinstance(cost, QuadraticCost):
+        return 2.0 * _dense(cost.Qf)
+    xN = X[:, -1:].detach()
+    return _curvature(lambda x, u: cost.terminal(x[:, 0])[:, None, None], xN,
+                      xN.new_zeros(*xN.shape[:2], 0), xN.new_ones(xN.shape[0], 1, 1))[:, 0]
+
+
+def cost_gradients(cost, X: Tensor, U: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """∇_x l_k (B, N, n), ∇_u l_k (B, N, m), ∇l_N (B, n) (full scale) at (X, U)."""
+    if isinstance(cost, QuadraticCost):
+        return tuple(2.0 * t.detach() for t in cost.gradients(X, U))
+    with torch.enable_grad():
+        x, u = X.detach().requires_grad_(True), U.detach().requires_grad_(True)
+        gx, gu = torch.autograd.grad(cost.evaluate(x, u).sum(), (x, u))
+    N = U.shape[1]
+    return gx[:, :N], gu, gx[:, N]
 
 
 def _curvature(phi, Xk: Tensor, Uk: Tensor, lam: Tensor) -> Tensor:
@@ -111,8 +143,9 @@ def _curvature(phi, Xk: Tensor, Uk: Tensor, lam: Tensor) -> Tensor:
     n, m = Xk.shape[-1], Uk.shape[-1]
     with torch.enable_grad():
         x, u = Xk.detach().requires_grad_(True), Uk.detach().requires_grad_(True)
-        gx, gu = torch.autograd.grad((lam * phi(x, u)).sum(), (x, u), create_graph=True)
-        g = torch.cat([gx, gu], dim=-1)
+        gx, gu = torch.autograd.grad((lam * phi(x, u)).sum(), (x, u), create_graph=True,
+                                     allow_unused=True)
+        g = torch.cat([gx, torch.zeros_like(u) if gu is None else gu], dim=-1)
         rows = []
         for j in range(n + m):
             hx, hu = torch.autograd.grad(g[..., j].sum(), (x, u), retain_graph=j < n + m - 1,
@@ -136,65 +169,12 @@ def _dense(M) -> Tensor:
 
 def costates(cost, X: Tensor, U: Tensor, A: Tensor, Bu: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """λ_1..λ_N (B, N, n), λ_0 (B, n) and the control-stationarity residual (B, N, m)
-    ∇_u l_k + B_kᵀ λ_{k+1} (zero at an exact optimum)."""
-    qx, ru, sN = (2.0 * t.detach() for t in cost.gradients(X, U))
-    N = U.shape[1]
-    lam = [None] * N
-    lam_next = sN
-    for k in reversed(range(N)):
-        lam[k] = lam_next
-        lam_next = qx[:, k] + (A[:, k].mT @ lam_next.unsqueeze(-1)).squeeze(-1)
-    lam = torch.stack(lam, dim=1)
-    residual = ru + (Bu.mT @ lam.unsqueeze(-1)).squeeze(-1)
-    return lam, lam_next, residual
-
-
-def adjoint_lq(H: Tensor, HN: Tensor, A: Tensor, Bu: Tensor, gX: Tensor, gU: Tensor):
-    """Solve the adjoint LQ problem (module docstring), batched over members.
-
-    H (B, N, n+m, n+m), HN (B, n, n) or (n, n), A (B, N, n, n), Bu (B, N, n, m),
-    gX (B, N+1, n), gU (B, N, m).  Returns w_x (B, N+1, n) (w_x0 = 0), w_u (B, N, m),
-    ν (B, N, n) (ν[:, k] = ν_{k+1}) and ok (B,) (every Q_uu positive definite: the second-order
-    sufficient condition held).
-    """
-    Bn, N, m = gU.shape
-    n = gX.shape[-1]
-    S = gX.new_zeros(Bn, 1 + n, 1 + n)
-    S[:, 0, 1:] = -gX[:, N]
-    S[:, 1:, 0] = -gX[:, N]
-    S[:, 1:, 1:] = HN
-    L = torch.nn.functional.pad(H, (1, 0, 1, 0))
-    g = torch.cat([gX[:, :N], gU], dim=-1)
-    L[..., 0, 1:] = -g
-    L[..., 1:, 0] = -g
-    F = augment(A, Bu)
-    gains = [None] * N
-    ok = torch.ones(Bn, dtype=torch.bool, device=gX.device)
-    for k in reversed(range(N)):
-        st = augmented_riccati_step(S, F[:, k], L[:, k])
-        gains[k], S = st.G, st.S
-        ok &= st.ok
-    G = torch.stack(gains, dim=1)  # (B, N, m, 1+n) [k | K]
-    # closed loop w_x{k+1} = [B_k k_k | A_k + B_k K_k] [1; w_xk]: one product per step
-    P = Bu @ G
-    P[..., 1:] += A
-    Ps = P.unbind(1)
-    wx = [gX.new_zeros(Bn, n)]
-    one = gX.new_ones(Bn, 1)
-    for k in range(N):
-        wx.append((Ps[k] @ torch.cat([one, wx[-1]], dim=-1).unsqueeze(-1)).squeeze(-1))
-    wx = torch.stack(wx, 1)
-    wu = G[..., 0] + (G[..., 1:] @ wx[:, :N].unsqueeze(-1)).squeeze(-1)
-    # multipliers ν_k = H_k,x [w_x; w_u] − ḡ_Xk + A_kᵀ ν_{k+1}: the first two terms at once
-    z = torch.cat([wx[:, :N], wu], dim=-1)
-    c = (H[:, :, :n] @ z.unsqueeze(-1)).squeeze(-1) - gX[:, :N]
-    At = A.mT.unbind(1)
-    nu = [None] * N
-    nxt = (HN @ wx[:, N].unsqueeze(-1)).squeeze(-1) - gX[:, N]
-    for k in reversed(range(N)):
-        nu[k] = nxt
-        nxt = c[:, k] + (At[k] @ nxt.unsqueeze(-1)).squeeze(-1)
-    return wx, wu, torch.stack(nu, 1), ok
+    ∇_u l_k + B_kᵀ λ_{k+1} (zero at an exact optimum; minus the bound multiplier at an active
+    bound).  λ_N = ∇l_N, λ_k = ∇_x l_k + A_kᵀ λ_{k+1}."""
+    qx, ru, sN = cost_gradients(cost, X, U)
+    lam = affine_sweep(A.mT, qx, sN, reverse=True)
+    residual = ru + matvec(Bu.mT, lam[:, 1:])
+    return lam[:, 1:], lam[:, 0], residual
 
 
 # -- the autograd node ------------------------------------------------------------------------
@@ -238,8 +218,9 @@ def implicit_vjp(solver, x0: Tensor, X: Tensor, U: Tensor, status: Tensor, gX: T
         lam, lam0, _ = costates(cost, X, U, A, Bu)
         phi = step_surrogate(dyn, X, U, A)
         H = lagrangian_hessian(phi, cost, X, U, lam, quadratic=_quadratic_step(dyn))
-        HN = 2.0 * _dense(cost.Qf)
-        wx, wu, nu, ok = adjoint_lq(H, HN, A, Bu, gX.detach(), gU.detach())
+        HN = terminal_hessian(cost, X)
+        wx, wu, nu, ok = adjoint_lq(H, HN, A, Bu, gX.detach(), gU.detach(),
+                                    fixed_controls(solver, U))
         bad = (status != int(Status.CONVERGED)) | ~ok
         if bool(bad.any()):
             warnings.warn(f"implicit gradients: {int(bad.sum())} member(s) did not converge "
@@ -257,20 +238,42 @@ def implicit_vjp(solver, x0: Tensor, X: Tensor, U: Tensor, status: Tensor, gX: T
     if not params:
         return gx0, []
     with torch.enable_grad():
-        Xin = X[:, :N].detach().requires_grad_(True)
+        Xin = X.detach().requires_grad_(True)
         Uin = U.detach().requires_grad_(True)
-        Xfull = torch.cat([Xin, X[:, N:].detach()], dim=1)
-        F = phi(Xin, Uin)
-        h = cost.running(Xin, Uin).sum() + (lam * F).sum()
-        hx, hu = torch.autograd.grad(h, (Xin, Uin), create_graph=True)
-        _, _, sN = cost.gradients(Xfull, Uin)
-        T = ((hx * wx[:, :N]).sum((-1, -2)) + (hu * wu).sum((-1, -2))
-             + (nu * F).sum((-1, -2)) + 2.0 * (sN * wx[:, N]).sum(-1))
-        lagr = cost.evaluate(Xfull, Uin) + (lam * F).sum((-1, -2))
+        lagr = cost.evaluate(Xin, Uin)
+        if _any_of(params, solver.dynamics):
+            F = phi(Xin[:, :N], Uin)
+            lagr = lagr + (lam * F).sum((-1, -2))
+        else:  # the dynamics terms of T and ℒ do not depend on θ: leave them out
+            F = None
+        hx, hu = torch.autograd.grad(lagr.sum(), (Xin, Uin), create_graph=True)
+        T = (hx * wx).sum((-1, -2)) + (hu * wu).sum((-1, -2))
+        if F is not None:
+            T = T + (nu * F).sum((-1, -2))
         total = (gJ * lagr - T).sum()
         grads = torch.autograd.grad(total, params, allow_unused=True)
     return gx0, [torch.zeros_like(p) if g is None else g
                  for p, g in zip(params, grads, strict=True)]
+
+
+def fixed_controls(solver, U: Tensor) -> Tensor | None:
+    """(B, N, m) bool: the controls at a bound of ``solver.bounds`` (None without bounds).
+
+    At a KKT point of the box-constrained problem a control strictly at its bound (nonzero
+    multiplier) stays there under small perturbations, so its derivative is zero and the
+    adjoint LQ drops it.  A control at its bound with a zero multiplier (weakly active) is
+    fixed too: its derivative is one-sided, and this is the side where it stays at the bound
+    (docs/differentiable.md)."""
+    box = ControlBounds.resolve(solver.bounds, U.detach())
+    if box is None:
+        return None
+    return (U.detach() <= box.lower) | (U.detach() >= box.upper)
+
+
+def _any_of(params: list[Tensor], module) -> bool:
+    """True when one of ``params`` is a parameter or buffer of ``module``."""
+    ids = {id(t) for t in list(module.parameters()) + list(module.buffers())}
+    return any(id(p) in ids for p in params)
 
 
 def _mask(t: Tensor, bad: Tensor, fill: float) -> Tensor:
@@ -292,7 +295,8 @@ def attach(solver, result: ILQRResult, x0: Tensor) -> ILQRResult:
 # -- unrolled gradients, for comparison -------------------------------------------------------
 def unrolled(solver, x0: Tensor, U: Tensor, iterations: int) -> tuple[Tensor, Tensor, Tensor]:
     """X, U, J after ``iterations`` full iLQR steps from U (B, N, m) with autograd recording
-    every one (Gauss–Newton backward pass, Algorithm 1 without line search).
+    every one (Gauss–Newton backward pass, Algorithm 1 without line search; with the solver's
+    control bounds, the box-QP backward pass and clamped forward pass).
 
     Start from a detached converged U to differentiate through the last k iterations, or from
     the initial guess to unroll the whole solve.  x0 (B, n).
@@ -301,9 +305,10 @@ def unrolled(solver, x0: Tensor, U: Tensor, iterations: int) -> tuple[Tensor, Te
 
     dyn, cost = solver.dynamics, solver.cost.like(x0)
     U = U.detach()
+    box = ControlBounds.resolve(solver.bounds, U)
     X = dyn.rollout(x0, U)
     for _ in range(int(iterations)):
         jac = Jacobians(*dyn.linearize(X, U))
-        bw = _backward(jac, X, U, cost, None)
-        X, U = _forward(dyn, X, U, bw.G, 1.0, None)
+        bw = _backward(jac, X, U, cost, None, box)
+        X, U = _forward(dyn, X, U, bw.G, 1.0, None, box)
     return X, U, cost.evaluate(X, U)
