@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torch_ilqr._linalg import mm, symmetric_part
 from torch_ilqr._sparse import to_dense
 from torch_ilqr._validation import as_tensor, check_psd
 from torch_ilqr.box_qp import box_qp, free_solve
@@ -34,6 +35,8 @@ class RiccatiStep:
 def levenberg_marquardt_shift(Quu: Tensor, mu: Tensor) -> Tensor:
     """Q_uu + mu · (tr Q_uu / m) · I: a shift relative to Q_uu's own scale.  mu (...,)."""
     m = Quu.shape[-1]
+    if m == 1:  # Q_uu (1 + mu), one fused op
+        return torch.addcmul(Quu, Quu, mu[..., None, None])
     shift = mu * Quu.diagonal(dim1=-2, dim2=-1).sum(-1) / m
     return Quu + shift[..., None, None] * torch.eye(m, dtype=Quu.dtype, device=Quu.device)
 
@@ -117,10 +120,35 @@ def _solve_positive_definite(M: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:
 
 @dataclass(frozen=True)
 class AugmentedStep:
-    S: Tensor   # (..., 1+n, 1+n) [[c, sᵀ], [s, S]] at step k
-    G: Tensor   # (..., m, 1+n)   [k | K]: u = ū + k + K (x − x̄)
-    Qu: Tensor  # (..., m)        Q_u, so that kᵀ Q_u is the first-order model decrease
-    ok: Tensor  # (...) bool, Q_uu (+ shift) positive definite
+    S: Tensor    # (..., 1+n, 1+n) [[c, sᵀ], [s, S]] at step k
+    G: Tensor    # (..., m, 1+n)   [k | K]: u = ū + k + K (x − x̄)
+    Hu: Tensor   # (..., m, 1+n)   [Q_u | Q_ux]
+    ok: Tensor   # (...) bool, Q_uu (+ shift) positive definite
+
+    @property
+    def Qu(self) -> Tensor:
+        """(..., m) Q_u, so that kᵀ Q_u is the first-order model decrease."""
+        return self.Hu[..., 0]
+
+
+def _blocks(H: Tensor, n1: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Views H_x̃x̃ (..., n1, n1), H_ux̃ (..., m, n1), Q_uu (..., m, m) of H (..., n1+m, n1+m)."""
+    sizes = [n1, H.shape[-1] - n1]
+    top, bottom = torch.split_with_sizes(H, sizes, dim=-2)
+    Hu, Quu = torch.split_with_sizes(bottom, sizes, dim=-1)
+    return top.narrow(-1, 0, n1), Hu, Quu
+
+
+def _policy_value(Hxx: Tensor, G: Tensor, Quu: Tensor, Hu: Tensor, exact: bool) -> Tensor:
+    """S_k of the policy δu = G [1; δx]: the symmetric part of H_x̃x̃ + Gᵀ V with V = H_ux̃
+    when G is the exact minimizer −Q_uu⁻¹ H_ux̃ (then Gᵀ Q_uu G = −Gᵀ H_ux̃), else
+    V = Q_uu G + 2 H_ux̃ (any G: Gᵀ Q_uu G + Gᵀ H_ux̃ + H_ux̃ᵀ G, symmetrized).
+    Hxx (..., n1, n1), G, Hu (..., m, n1), Quu (..., m, m)."""
+    if G.shape[-2] == 1:  # scalar control: the products are outer products, i.e. broadcasts
+        V = Hu if exact else torch.addcmul(2.0 * Hu, Quu, G)
+        return symmetric_part(torch.addcmul(Hxx, G.mT, V))
+    V = Hu if exact else mm(Quu, G).add_(Hu, alpha=2.0)
+    return symmetric_part(Hxx + mm(G.mT, V))
 
 
 def augmented_riccati_step(S: Tensor, F: Tensor, L: Tensor, mu: Tensor | None = None,
@@ -136,36 +164,28 @@ def augmented_riccati_step(S: Tensor, F: Tensor, L: Tensor, mu: Tensor | None = 
     rows of the clamped controls are zero (Tassa, Mansard & Todorov 2014).
     """
     n1 = S.shape[-1]
-    H = F.mT @ (S @ F) + L
-    Quu = H[..., n1:, n1:]
-    rhs = H[..., n1:, :n1]  # [Q_u | Q_ux]
+    H = mm(F.mT, mm(S, F)) + L
+    Hxx, Hu, Quu = _blocks(H, n1)
     Quu_reg = Quu if mu is None else levenberg_marquardt_shift(Quu, mu)
     if box is not None:
-        return _boxed_step(H, Quu, Quu_reg, rhs, box)
-    G, ok = _solve_positive_definite(Quu_reg, rhs)
+        return _boxed_step(Hxx, Hu, Quu, Quu_reg, box)
+    G, ok = _solve_positive_definite(Quu_reg, Hu)
     G = -G
-    if mu is None:  # exact minimizer: K̃ᵀ Q_uu K̃ = −K̃ᵀ H_ux̃
-        S_new = H[..., :n1, :n1] + rhs.mT @ G
-    else:  # consistent with the shifted gains (Tassa, Erez & Todorov 2012, eq. 11)
-        S_new = H[..., :n1, :n1] + G.mT @ (Quu @ G + rhs) + rhs.mT @ G
-    return AugmentedStep(0.5 * (S_new + S_new.mT), G, rhs[..., 0], ok)
+    # μ = 0: exact minimizer; μ > 0: the value of the shifted gains (Tassa, Erez & Todorov
+    # 2012, eq. 11)
+    return AugmentedStep(_policy_value(Hxx, G, Quu, Hu, exact=mu is None), G, Hu, ok)
 
 
-def _boxed_step(H: Tensor, Quu: Tensor, Quu_reg: Tensor, rhs: Tensor, box) -> AugmentedStep:
-    """The bounded step: k from the box QP, K on the free controls, S of that policy
-    (S = H_x̃x̃ + Gᵀ Q_uu G + Gᵀ H_ux̃ + H_ux̃ᵀ G, symmetric part of H_x̃x̃ + Gᵀ (Q_uu G + 2 H_ux̃))."""
-    n1 = H.shape[-1] - Quu.shape[-1]
-    qp = box_qp(Quu_reg, rhs[..., 0], box[0], box[1])
-    if Quu.shape[-1] == 1:  # scalar control: no factorization, products are broadcasts
-        K = torch.where(qp.free.unsqueeze(-1), rhs[..., 1:] / Quu_reg, 0.0)
-        G = torch.cat([qp.x.unsqueeze(-1), -K], dim=-1)
-        S_new = H[..., :n1, :n1] + G.mT * (Quu * G + 2.0 * rhs)
+def _boxed_step(Hxx: Tensor, Hu: Tensor, Quu: Tensor, Quu_reg: Tensor, box) -> AugmentedStep:
+    """The bounded step: k from the box QP, K on the free controls, S of that policy."""
+    qp = box_qp(Quu_reg, Hu[..., 0], box[0], box[1])
+    if Quu.shape[-1] == 1:  # scalar control: no factorization
+        K = torch.where(qp.free.unsqueeze(-1), Hu[..., 1:] / Quu_reg, 0.0)
     else:
-        K, ok = free_solve(Quu_reg, qp.free, rhs[..., 1:])
-        G = torch.cat([qp.x.unsqueeze(-1), -K], dim=-1)
-        S_new = H[..., :n1, :n1] + G.mT @ (Quu @ G + 2.0 * rhs)
+        K, ok = free_solve(Quu_reg, qp.free, Hu[..., 1:])
         qp = dataclasses.replace(qp, ok=qp.ok & ok)
-    return AugmentedStep(0.5 * (S_new + S_new.mT), G, rhs[..., 0], qp.ok)
+    G = torch.cat([qp.x.unsqueeze(-1), -K], dim=-1)
+    return AugmentedStep(_policy_value(Hxx, G, Quu, Hu, exact=False), G, Hu, qp.ok)
 
 
 # -- the iLQR backward pass: the Riccati step swept over a trajectory ----------------------
@@ -249,7 +269,7 @@ def _backward(F: Jacobians, X: Tensor, U: Tensor, cost, mu: Tensor | None, box=N
                                           None if box is None else (lo[t], hi[t]))
         S = steps[t].S
     G = torch.stack([st.G for st in steps], dim=1)
-    Qu = torch.stack([st.Qu for st in steps], dim=1)
+    Qu = torch.stack([st.Hu for st in steps], dim=1)[..., 0]
     ok = torch.stack([st.ok for st in steps], dim=-1).all(-1)
     d1 = (G[..., 0] * Qu).sum((-1, -2))
     d2 = S[:, 0, 0] - 2.0 * d1  # c_0 = Σ (2 kᵀQ_u + kᵀQ_uu k)
