@@ -1,5 +1,7 @@
 """iLQR against Chapter 2: Proposition 1, Sections 2.4.1-2.4.2, batching, divergence."""
 
+import importlib
+
 import pytest
 import torch
 
@@ -185,3 +187,20 @@ def test_float32_solves_with_looser_tolerance(device):
     assert res.converged
     torch.testing.assert_close(res.cost.double().cpu(), ref.cost, rtol=1e-3, atol=0)
     torch.testing.assert_close(res.U.double().cpu(), ref.U, rtol=0, atol=2e-2)
+
+
+@pytest.mark.parametrize("method", ["euler", "backward_euler"])
+def test_per_step_jacobian_path_equals_the_precomputed_one(method, monkeypatch):
+    """Above AUGMENT_ALL_MAX_ENTRIES the backward pass augments and the forward pass forms the
+    closed-loop predictions step by step: the same iterates as the all-steps path."""
+    p = ti.problems.pendulum(method=method, horizon=40)
+    x0 = p.x0 + torch.tensor([[0.0, 0.0], [0.1, -0.2]])
+    solve = lambda: ti.ILQR(p.dynamics, p.cost, tol=1e-10, line_search=True).solve(  # noqa: E731
+        x0, p.zero_controls())
+    ref = solve()
+    monkeypatch.setattr(importlib.import_module("torch_ilqr.lqr"), "AUGMENT_ALL_MAX_ENTRIES",
+                        0)
+    got = solve()
+    torch.testing.assert_close(got.cost, ref.cost, rtol=1e-12, atol=0)
+    torch.testing.assert_close(got.U, ref.U, rtol=1e-10, atol=1e-12)
+    assert torch.equal(got.iterations, ref.iterations) and torch.equal(got.status, ref.status)

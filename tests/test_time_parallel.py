@@ -15,10 +15,12 @@ from torch_ilqr.parallel_lqr import solve_lq
 # -- scans -----------------------------------------------------------------------------------
 @pytest.mark.parametrize("N", [1, 2, 3, 4, 5, 7, 8, 16, 17, 33])
 @pytest.mark.parametrize("reverse", [False, True])
-def test_associative_scan_of_matrix_products_equals_a_loop(N, reverse):
+@pytest.mark.parametrize("method", ["odd-even", "doubling"])
+def test_associative_scan_of_matrix_products_equals_a_loop(N, reverse, method):
     g = torch.Generator().manual_seed(N)
     M = torch.randn(2, N, 3, 3, generator=g)
-    (out,) = ti.associative_scan(lambda a, b: (b[0] @ a[0],), (M,), dim=1, reverse=reverse)
+    (out,) = ti.associative_scan(lambda a, b: (b[0] @ a[0],), (M,), dim=1, reverse=reverse,
+                                 method=method)
     order = reversed(range(N)) if reverse else range(N)
     acc = torch.eye(3).expand(2, 3, 3)
     for t in order:  # non-commutative: out_t = M_t ⋯ M_0 (reverse: M_{N−1} ⋯ M_t)
@@ -27,11 +29,12 @@ def test_associative_scan_of_matrix_products_equals_a_loop(N, reverse):
 
 
 @pytest.mark.parametrize("N", [1, 6, 31])
-def test_affine_scan_equals_a_loop(N):
+@pytest.mark.parametrize("method", ["odd-even", "doubling"])
+def test_affine_scan_equals_a_loop(N, method):
     g = torch.Generator().manual_seed(1)
     M, c, z0 = (torch.randn(3, N, 4, 4, generator=g) / 2, torch.randn(3, N, 4, generator=g),
                 torch.randn(3, 4, generator=g))
-    Z = ti.affine_scan(M, c, z0)
+    Z = ti.affine_scan(M, c, z0, method=method)
     z = z0
     for t in range(N):
         z = (M[:, t] @ z.unsqueeze(-1)).squeeze(-1) + c[:, t]
@@ -44,6 +47,8 @@ def test_scan_rejects_bad_input():
         ti.associative_scan(lambda a, b: a, (torch.zeros(1, 3), torch.zeros(1, 4)))
     with pytest.raises(ValueError, match="dim must be >= 0"):
         ti.associative_scan(lambda a, b: a, (torch.zeros(1, 3),), dim=-1)
+    with pytest.raises(ValueError, match="method must be one of"):
+        ti.associative_scan(lambda a, b: a, (torch.zeros(1, 3),), method="blelloch")
     with pytest.raises(ValueError, match=r"M must be \(B, N, n, n\)"):
         ti.affine_scan(torch.zeros(2, 3, 4), torch.zeros(2, 3), torch.zeros(2, 4))
 

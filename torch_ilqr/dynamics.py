@@ -208,7 +208,7 @@ class DiscretizedSystem(DiscreteDynamics):
             return self._descriptor_step(self._descriptor(), x, u, None,
                                          previous=tuple(previous[:3]))
         if self.method == "euler":
-            return x + dt * f(x, u)
+            return torch.add(x, f(x, u), alpha=dt)
         if self.method == "rk4":
             k1 = f(x, u)
             k2 = f(x + 0.5 * dt * k1, u)

@@ -224,21 +224,22 @@ class Jacobians:
         self.A, self.Bu = A, Bu
         n, m = A.shape[-1], Bu.shape[-1]
         self.small = A.shape[0] * A.shape[1] * (n + 1) * (n + m + 1) <= AUGMENT_ALL_MAX_ENTRIES
-        self._steps = augment(A, Bu).unbind(1) if self.small else None
+        # time-major (N, B, ·, ·): each step's matrices contiguous (at large B a slice of a
+        # member-major tensor strides across pages, and the batched products slow down ~3x)
+        self._steps = augment(A.transpose(0, 1), Bu.transpose(0, 1)).unbind(0) if self.small \
+            else None
 
     def __getitem__(self, t: int) -> Tensor:
         if self._steps is not None:
             return self._steps[t]
         return augment(self.A[:, t], self.Bu[:, t])
 
-    def prediction(self, G: Tensor) -> list[Tensor] | None:
-        """P_t = [B_t k_t | A_t + B_t K_t] (B, n, 1+n) for all t, so that the linear prediction
-        of x_{t+1} under u = U + G [α; δx] is X_{t+1} + P_t [α; δx]; None for large n."""
-        if not self.small:
-            return None
-        P = self.Bu @ G
-        P[..., 1:] += self.A
-        return list(P.unbind(1))
+    def closed_loop(self, G: Tensor, t: int | None = None) -> tuple[Tensor, Tensor]:
+        """(B_t k_t, A_t + B_t K_t) under the gains G = [k | K] (B, N, m, 1+n): of every step,
+        (B, N, n) and (B, N, n, n), or of step t only, (B, n) and (B, n, n)."""
+        A, Bu, Gt = (self.A, self.Bu, G) if t is None else (self.A[:, t], self.Bu[:, t], G[:, t])
+        P = Bu @ Gt
+        return P[..., 0], P[..., 1:] + A
 
 
 def backward_pass(
@@ -285,12 +286,10 @@ def _quadratic_models(cost: QuadraticCost, X: Tensor, U: Tensor, small: bool):
     qx, ru, sN = cost.gradients(X, U)
     g = torch.cat([qx, ru], dim=-1)
     L = stage_cost_matrix(to_dense(cost.Q), cost.R)  # a sparse weight: dense here (n small)
-    if L.ndim == 3:
-        L = L.unsqueeze(1)  # per-member (B, 1, ·, ·) against the steps
-    if small:
-        Ls = stage_matrices(L, g).unbind(1)
+    if small:  # time-major (N, B, ·, ·), as ``Jacobians``; a per-member L (B, ·, ·) broadcasts
+        Ls = stage_matrices(L, g.transpose(0, 1)).unbind(0)
     else:
-        Ls = [stage_matrices(L[:, 0] if L.ndim == 4 else L, g[:, t]) for t in range(N)]
+        Ls = [stage_matrices(L, g[:, t]) for t in range(N)]
     S = X.new_zeros(Bn, 1 + n, 1 + n)
     S[:, 0, 1:] = sN
     S[:, 1:, 0] = sN

@@ -13,11 +13,13 @@ definite.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
+from torch_ilqr._linalg import symmetric_part
 from torch_ilqr.lqr import _solve_positive_definite
 from torch_ilqr.scan import affine_scan, associative_scan
 
@@ -36,27 +38,37 @@ def _combine(first, then):
     """Särkkä & García-Fernández (2023), Lemma 8: the element of steps i→k from i→j, j→k.
     An element is the conditional value function
     V(x_i | x_k) = max_λ ½ x_iᵀJ x_i − x_iᵀη + λᵀ(x_k − A x_i − b) − ½ λᵀC λ, packed as
-    P = [A | b | C | η | J] (..., n, 3n+2) so that the scan slices one tensor per level."""
+    P = [A | b | C | η | J] (..., n, 3n+2) so that the scan slices one tensor per level.
+    With M = I + C₁J₂ (C, J symmetric, so M⁻ᵀ = (I + J₂C₁)⁻¹) and Y = M⁻¹ [A₁ | b₁ + C₁η₂ | C₁]:
+    A = A₂Y_A, b = A₂Y_b + b₂, C = A₂Y_C A₂ᵀ + C₂, [η | J] = Y_Aᵀ [η₂ − J₂b₁ | J₂A₁] + [η₁ | J₁]."""
     (P1,), (P2,) = first, then
-    n = P1.shape[-2]
-    A1, b1, C1, e1, J1 = _unpack(P1)
+    lead, n, w = P1.shape[:-2], P1.shape[-2], P1.shape[-1]
+    P1, P2 = P1.reshape(-1, n, w), P2.reshape(-1, n, w)  # 3-dim: torch.bmm throughout
+    A1, b1, C1, _, _ = _unpack(P1)
     A2, b2, C2, e2, J2 = _unpack(P2)
-    eye = torch.eye(n, dtype=P1.dtype, device=P1.device)
-    Minv = torch.linalg.inv_ex(eye + C1 @ J2)[0]  # (I + C_ij J_jk)⁻¹
-    T = A2 @ Minv
-    Ab = T @ torch.cat([A1, b1 + C1 @ e2], dim=-1)  # [A2 M⁻¹ A1 | A2 M⁻¹ (b1 + C1 η2)]
-    C = T @ C1 @ A2.mT + C2
-    W = (Minv @ A1).mT  # A1ᵀ (I + J_jk C_ij)⁻¹
-    Je = W @ torch.cat([J2 @ A1, e2 - J2 @ b1], dim=-1)
-    J = Je[..., :n] + J1
-    return (torch.cat([Ab[..., :n], Ab[..., n:] + b2, 0.5 * (C + C.mT), Je[..., n:] + e1,
-                       0.5 * (J + J.mT)], dim=-1),)
+    CeJ = torch.bmm(C1, P2[..., 2 * n + 1:])  # [C₁η₂ | C₁J₂]
+    M = CeJ[..., 1:] + _eye(n, P1.dtype, P1.device)
+    Y = torch.linalg.solve_ex(M, torch.cat([A1, b1 + CeJ[..., :1], C1], dim=-1))[0]
+    Z = torch.bmm(A2, Y)  # [A | b − b₂ | A₂ M⁻¹ C₁]
+    C = torch.baddbmm(C2, Z[..., n + 1:], A2.mT)
+    Jb = torch.bmm(J2, P1[..., :n + 1])  # [J₂A₁ | J₂b₁]
+    eJ = torch.baddbmm(P1[..., 2 * n + 1:], Y[..., :n].mT,
+                       torch.cat([e2 - Jb[..., n:], Jb[..., :n]], dim=-1))  # [η | J]
+    out = torch.cat([Z[..., :n], Z[..., n:n + 1] + b2, symmetric_part(C), eJ[..., :1],
+                     symmetric_part(eJ[..., 1:])], dim=-1)
+    return (out.view(*lead, n, w),)
+
+
+@functools.cache
+def _eye(n: int, dtype, device) -> Tensor:
+    """The (n, n) identity, made once per size, dtype and device (never written to)."""
+    return torch.eye(n, dtype=dtype, device=device)
 
 
 def _unpack(P: Tensor) -> tuple[Tensor, ...]:
     """[A | b | C | η | J] -> A, b, C, η, J with b, η as (..., n, 1) columns."""
     n = P.shape[-2]
-    return P.split((n, 1, n, 1, n), dim=-1)  # one dispatch for the five views
+    return torch.split_with_sizes(P, (n, 1, n, 1, n), dim=-1)  # one dispatch for five views
 
 
 def _mv(M: Tensor, v: Tensor) -> Tensor:

@@ -3,6 +3,9 @@
 ``associative_scan(combine, elems, dim)`` returns every prefix e_0 ⊗ e_1 ⊗ … ⊗ e_t of
 elements given as a tuple of tensors sharing the scanned dim (the odd–even recursion of
 Blelloch 1990 / ``jax.lax.associative_scan``: O(N) combines in 2 log₂ N batched calls).
+At small sizes, where every call costs its dispatch and not its arithmetic, the scan runs
+by recursive doubling instead (Hillis & Steele 1986: ⌈log₂ N⌉ combines of up to N − 1
+elements each, O(N log N) work in half the calls and without the interleaving copies).
 ``affine_scan`` composes affine maps z ↦ M z + c over time, the state update of a linear
 recursion z_{t+1} = M_t z_t + c_t.
 """
@@ -16,6 +19,10 @@ from torch import Tensor
 
 Elems = tuple[Tensor, ...]
 Combine = Callable[[Elems, Elems], Elems]
+METHODS = ("auto", "odd-even", "doubling")
+# "auto" scans elements of at most this many entries in all (every tensor, every step) by
+# doubling: below it the calls' dispatch, not their arithmetic, sets the time
+DOUBLING_MAX_ENTRIES = 2**16
 
 
 def _slice(elems: Elems, dim: int, start: int, stop: int | None, step: int = 1) -> Elems:
@@ -33,13 +40,17 @@ def _interleave(even: Elems, odd: Elems, dim: int) -> Elems:
     return tuple(out)
 
 
-def associative_scan(combine: Combine, elems: Elems, dim: int = 1, reverse: bool = False
-                     ) -> Elems:
+def associative_scan(combine: Combine, elems: Elems, dim: int = 1, reverse: bool = False,
+                     method: str = "auto") -> Elems:
     """Inclusive scan: out_t = e_0 ⊗ … ⊗ e_t (reverse: out_t = e_t ⊗ … ⊗ e_{N−1}).
 
     ``combine(a, b)`` is a ⊗ b for batches of earlier elements a and later elements b (equal
     shapes along every dim), associative.  elems: tensors with the same size N along ``dim``.
+    ``method``: "odd-even" (O(N) work, 2 log₂ N calls), "doubling" (O(N log N) work,
+    log₂ N calls) or "auto" (doubling up to DOUBLING_MAX_ENTRIES entries in all).
     """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     elems = tuple(elems)
     if int(dim) < 0:
         raise ValueError(f"dim must be >= 0 (elements may differ in ndim), got {dim}")
@@ -49,6 +60,9 @@ def associative_scan(combine: Combine, elems: Elems, dim: int = 1, reverse: bool
     if any(e.shape[dim] != N for e in elems):
         raise ValueError(f"every tensor of elems needs the same size along dim {dim}, got "
                          f"{[tuple(e.shape) for e in elems]}")
+    if method == "doubling" or (method == "auto" and sum(e.numel() for e in elems)
+                                <= DOUBLING_MAX_ENTRIES):
+        return _doubling(combine, elems, dim, reverse)
     if reverse:
         flip = tuple(e.flip(dim) for e in elems)
         out = _scan(lambda a, b: combine(b, a), flip, dim)
@@ -72,6 +86,21 @@ def _scan(combine: Combine, elems: Elems, dim: int) -> Elems:
     return _interleave(even, odd, dim)
 
 
+def _doubling(combine: Combine, elems: Elems, dim: int, reverse: bool) -> Elems:
+    """Recursive doubling: after the pass with offset s every y_t combines the 2s elements
+    ending (reverse: starting) at t, so ⌈log₂ N⌉ passes give the prefixes (suffixes)."""
+    N, s = elems[0].shape[dim], 1
+    while s < N:
+        new = combine(_slice(elems, dim, 0, N - s), _slice(elems, dim, s, None))
+        if reverse:  # y_t ← y_t ⊗ y_{t+s} for t < N − s; the last s are complete
+            parts = zip(new, _slice(elems, dim, N - s, None), strict=True)
+        else:  # y_t ← y_{t−s} ⊗ y_t for t >= s; the first s are complete
+            parts = ((h, v) for v, h in zip(new, _slice(elems, dim, 0, s), strict=True))
+        elems = tuple(torch.cat(pair, dim=dim) for pair in parts)
+        s *= 2
+    return elems
+
+
 def _compose_affine(first: Elems, then: Elems) -> Elems:
     """[M | c] (..., n, n+1) packed: then ∘ first = [M2 M1 | M2 c1 + c2]."""
     (P1,), (P2,) = first, then
@@ -81,13 +110,15 @@ def _compose_affine(first: Elems, then: Elems) -> Elems:
     return (out,)
 
 
-def affine_scan(M: Tensor, c: Tensor, z0: Tensor) -> Tensor:
+def affine_scan(M: Tensor, c: Tensor, z0: Tensor, method: str = "auto") -> Tensor:
     """z_{t+1} = M_t z_t + c_t for all t at once. M (B, N, n, n), c (B, N, n), z0 (B, n)
-    -> Z (B, N+1, n) with Z_0 = z0 (the prefix compositions of the maps, applied to z0)."""
+    -> Z (B, N+1, n) with Z_0 = z0 (the prefix compositions of the maps, applied to z0).
+    ``method`` as in ``associative_scan``."""
     if M.ndim != 4 or c.shape != M.shape[:-1] or z0.shape != (M.shape[0], M.shape[-1]):
         raise ValueError(f"M must be (B, N, n, n), c (B, N, n), z0 (B, n); got "
                          f"{tuple(M.shape)}, {tuple(c.shape)}, {tuple(z0.shape)}")
-    (P,) = associative_scan(_compose_affine, (torch.cat([M, c.unsqueeze(-1)], dim=-1),), dim=1)
+    (P,) = associative_scan(_compose_affine, (torch.cat([M, c.unsqueeze(-1)], dim=-1),), dim=1,
+                            method=method)
     n = M.shape[-1]
     Z = (P[..., :n] @ z0[:, None, :, None]).squeeze(-1) + P[..., n]
     return torch.cat([z0.unsqueeze(1), Z], dim=1)

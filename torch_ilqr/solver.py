@@ -46,24 +46,34 @@ def forward_pass(
 
 def _forward(dynamics, X: Tensor, U: Tensor, G: Tensor, alpha, F: Jacobians | None,
              box: ControlBounds | None = None):
-    """u_t = U_t + G_t [α; x_t − X_t], G = [k | K] (B, N, m, 1+n), clamped to ``box``."""
-    Bn, N = U.shape[:2]
-    a = alpha[:, None] if isinstance(alpha, Tensor) else X.new_full((Bn, 1), float(alpha))
+    """u_t = U_t + α k_t + K_t (x_t − X_t), G = [k | K] (B, N, m, 1+n), clamped to ``box``.
+
+    The open-loop parts U_t + α k_t (and, for implicit dynamics, the predictions' X_{t+1} +
+    α B_t k_t) are formed for all steps before the loop; per step remain δx, K δx and the step.
+    """
+    N = U.shape[1]
+    a = alpha[:, None] if isinstance(alpha, Tensor) else float(alpha)  # (B, 1) or a float
+    a_all = a[:, None] if isinstance(a, Tensor) else a
     predict = F is not None and dynamics.accepts_guess
-    Xs, Us, Gs = X.unbind(1), U.unbind(1), G.unbind(1)
-    P = F.prediction(G) if predict else None
-    As = F.A.unbind(1) if predict else None
+    Xs, Ks = X.unbind(1), G[..., 1:].unbind(1)
+    cs = (U + a_all * G[..., 0]).unbind(1)
+    if predict and F.small:  # x_{t+1} ≈ X_{t+1} + α B_t k_t + (A_t + B_t K_t) δx_t
+        Bk, M = F.closed_loop(G)
+        bases, Ms = (X[:, 1:] + a_all * Bk).unbind(1), M.unbind(1)
     x = Xs[0]
     xs, us = [x], []
     for t in range(N):
-        z = torch.cat([a, x - Xs[t]], dim=-1)  # [α; δx]
-        u = Us[t] + matvec(Gs[t], z)
+        dx = x - Xs[t]
+        u = cs[t] + matvec(Ks[t], dx)
         if box is not None:
             u = box.clamp(u, t)
-        if predict:  # x_{t+1} ≈ X_{t+1} + [A_t B_t] [δx; δu]
-            Pt = P[t] if P is not None else F.Bu[:, t] @ Gs[t] + torch.cat(
-                [torch.zeros_like(Xs[t]).unsqueeze(-1), As[t]], dim=-1)
-            x = dynamics.step(x, u, Xs[t + 1] + matvec(Pt, z), As[t])
+        if predict:
+            if F.small:
+                base, Mt = bases[t], Ms[t]
+            else:
+                Bk_t, Mt = F.closed_loop(G, t)
+                base = Xs[t + 1] + a * Bk_t
+            x = dynamics.step(x, u, base + matvec(Mt, dx), F.A[:, t])
         else:
             x = dynamics.step(x, u)
         xs.append(x)
