@@ -104,10 +104,12 @@ def _doubling(combine: Combine, elems: Elems, dim: int, reverse: bool) -> Elems:
 def _compose_affine(first: Elems, then: Elems) -> Elems:
     """[M | c] (..., n, n+1) packed: then ∘ first = [M2 M1 | M2 c1 + c2]."""
     (P1,), (P2,) = first, then
-    n = P1.shape[-2]
-    out = P2[..., :n] @ P1
-    out[..., n] += P2[..., n]
-    return (out,)
+    lead, n = P1.shape[:-2], P1.shape[-2]
+    P1, P2 = P1.reshape(-1, n, n + 1), P2.reshape(-1, n, n + 1)  # 3-dim: torch.bmm
+    M2, c2 = torch.split_with_sizes(P2, (n, 1), dim=-1)
+    out = torch.bmm(M2, P1)
+    out.select(-1, n).add_(c2.squeeze(-1))
+    return (out.view(*lead, n, n + 1),)
 
 
 def affine_scan(M: Tensor, c: Tensor, z0: Tensor, method: str = "auto") -> Tensor:

@@ -203,20 +203,20 @@ class _Iteration:
         status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
         feasible_new = dmn <= self.dtol * (1.0 + Xn.abs().flatten(1).amax(-1))
         small = (J - Jn).abs() <= s.tol * J.abs()
-        status[accepted & feasible & feasible_new & small] = int(Status.CONVERGED)
         stationary = ~accepted & lq.ok & feasible & (-slope <= s.tol * J.abs())
-        status[stationary] = int(Status.CONVERGED)
+        status = _mark(status, accepted & feasible & feasible_new & small | stationary,
+                       Status.CONVERGED)
         if s.line_search:
             raise_mu = ~accepted & ~stationary
             mu_up = torch.clamp(mu * s.reg_factor, min=s.reg_min)
             mu_down = mu / s.reg_factor
             mu_down = torch.where(mu_down < s.reg_min, torch.zeros_like(mu), mu_down)
             mu = torch.where(raise_mu, mu_up, mu_down)
-            status[raise_mu & (mu > s.reg_max)] = int(Status.LINE_SEARCH_FAILED)
-            status[~finite_rows(lq.G)] = int(Status.DIVERGED)
+            status = _mark(status, raise_mu & (mu > s.reg_max), Status.LINE_SEARCH_FAILED)
+            status = _mark(status, ~finite_rows(lq.G), Status.DIVERGED)
         else:
-            status[~lq.ok] = int(Status.NOT_POSITIVE_DEFINITE)
-            status[~accepted & lq.ok | ~finite_rows(lq.G)] = int(Status.DIVERGED)
+            status = _mark(status, ~lq.ok, Status.NOT_POSITIVE_DEFINITE)
+            status = _mark(status, ~accepted & lq.ok | ~finite_rows(lq.G), Status.DIVERGED)
         return Xn, Un, Fn, Jn, dsn, dmn, mu, sigma, status, lq.G
 
     def _search(self, prob, X, U, dX, dU, phi, slope, sigma, alphas, ok, F, J, dsum, dmax,
@@ -266,6 +266,12 @@ class _Iteration:
         pick = first.clamp(max=na - 1) * Bn + torch.arange(Bn, device=X.device)
         picked = tuple(c.index_select(0, pick) for c in (Xc, Uc, Fc, Jc, dsc, dmc))
         return picked, accepted
+
+
+def _mark(status: Tensor, mask: Tensor, value: Status) -> Tensor:
+    """``status`` (B,) with ``value`` where ``mask`` (B,): a masked write without the
+    host sync of indexing by a boolean mask."""
+    return torch.where(mask, int(value), status)
 
 
 def _rows_mask(mask: Tensor, like: Tensor) -> Tensor:

@@ -68,12 +68,16 @@ class DenseQuadraticTerm(QuadraticTerm):
         self.register_buffer("G3", G3)
 
     def forward(self, x: Tensor) -> Tensor:
-        Gx = torch.einsum("ijk,...k->...ij", self.G3, x)
-        return (Gx @ x.unsqueeze(-1)).squeeze(-1)
+        """q(x) (..., n) = G (x ⊗ x) with G = G3 as (n, n²): one product (no einsum)."""
+        n = self.state_dim
+        xx = (x.unsqueeze(-1) * x.unsqueeze(-2)).flatten(-2)
+        return torch.matmul(xx, self.G3.reshape(n, n * n).mT)
 
     def jacobian(self, x: Tensor) -> Tensor:
-        G3 = self.G3
-        return torch.einsum("ijk,...k->...ij", G3, x) + torch.einsum("ikj,...k->...ij", G3, x)
+        """∂q/∂x (..., n, n): J_ij = Σ_k (G3[i, j, k] + G3[i, k, j]) x_k, one product."""
+        n, G3 = self.state_dim, self.G3
+        Gs = (G3 + G3.transpose(1, 2)).reshape(n * n, n)
+        return torch.matmul(x, Gs.mT).unflatten(-1, (n, n))
 
     def project(self, V: Tensor, W: Tensor) -> Tensor:
         t = torch.einsum("ijk,kc->ijc", self.G3, V)  # O(n³ r); never V ⊗ V
