@@ -113,7 +113,7 @@ def _solve_positive_definite(M: Tensor, rhs: Tensor) -> tuple[Tensor, Tensor]:
     m = 1 is a division (a batched Cholesky factor-and-solve costs ~100× more for scalars).
     """
     if M.shape[-1] == 1:
-        return rhs / M, M[..., 0, 0] > 0
+        return rhs / M, M[..., 0, 0] > 0.0  # (a float literal: no scalar-tensor cast)
     chol, info = torch.linalg.cholesky_ex(M)
     return torch.cholesky_solve(rhs, chol), info == 0
 

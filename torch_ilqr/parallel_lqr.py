@@ -48,7 +48,8 @@ def _combine(first, then):
     A2, b2, C2, e2, J2 = _unpack(P2)
     CeJ = torch.bmm(C1, P2[..., 2 * n + 1:])  # [C₁η₂ | C₁J₂]
     M = CeJ[..., 1:] + _eye(n, P1.dtype, P1.device)
-    Y = torch.linalg.solve_ex(M, torch.cat([A1, b1 + CeJ[..., :1], C1], dim=-1))[0]
+    Minv = torch.linalg.inv_ex(M)[0]  # (batched LAPACK: faster than solve_ex beyond ~50)
+    Y = torch.bmm(Minv, torch.cat([A1, b1 + CeJ[..., :1], C1], dim=-1))
     Z = torch.bmm(A2, Y)  # [A | b − b₂ | A₂ M⁻¹ C₁]
     C = torch.baddbmm(C2, Z[..., n + 1:], A2.mT)
     Jb = torch.bmm(J2, P1[..., :n + 1])  # [J₂A₁ | J₂b₁]

@@ -21,8 +21,10 @@ Elems = tuple[Tensor, ...]
 Combine = Callable[[Elems, Elems], Elems]
 METHODS = ("auto", "odd-even", "doubling")
 # "auto" scans elements of at most this many entries in all (every tensor, every step) by
-# doubling: below it the calls' dispatch, not their arithmetic, sets the time
-DOUBLING_MAX_ENTRIES = 2**16
+# doubling: below it the calls' dispatch, not their arithmetic, sets the time (measured on
+# the latency benchmark: faster for the pendulum, N = 100, and a 5-state ROM at N = 50; slower
+# for that ROM's value functions at N = 500, 4.3e4 entries)
+DOUBLING_MAX_ENTRIES = 2**13
 
 
 def _slice(elems: Elems, dim: int, start: int, stop: int | None, step: int = 1) -> Elems:

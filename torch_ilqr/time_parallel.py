@@ -188,7 +188,7 @@ class _Iteration:
                    + (qN * dX[:, N]).sum(-1))
         h = 2.0 * (_quad(dX[:, :N], Q) + _quad(dU, R) + _quad(dX[:, N], Qf))
         need = (g + 0.5 * h) / (0.5 * dsum)  # σ making Dφ <= −½ σ Σ‖d‖₁ − ½ h
-        sigma = torch.where((dsum > 0) & (sigma < need), 1.1 * need, sigma)
+        sigma = torch.where((dsum > 0.0) & (sigma < need), 1.1 * need, sigma)
         # an exact penalty needs σ > ‖λ‖∞, λ_k = 2 (s_k + S_k δx_k) the LQ costates of J
         lam = 2.0 * (lq.s[:, 1:] + _mv(lq.S[:, 1:], dX[:, 1:]))
         sigma = torch.maximum(sigma, 1.1 * lam.abs().flatten(1).amax(-1))
