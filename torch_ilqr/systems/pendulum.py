@@ -38,9 +38,8 @@ class InvertedPendulum(ControlSystem):
 
     def forward(self, x: Tensor, u: Tensor) -> Tensor:
         a, c, b = self._coefficients
-        x1, x2 = x.unbind(-1)
-        x2dot = torch.sin(x1).mul_(a).sub_(x2, alpha=c).add_(u.select(-1, 0), alpha=b)
-        return torch.stack((x2, x2dot), dim=-1)
+        x1, x2 = x.unbind(-1)  # (the coefficients may be tensors: out-of-place products)
+        return torch.stack((x2, a * torch.sin(x1) - c * x2 + b * u.select(-1, 0)), dim=-1)
 
     def jacobians(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         a, c, b = self._coefficients
