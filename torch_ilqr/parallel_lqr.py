@@ -44,26 +44,30 @@ def _combine(first, then):
     (P1,), (P2,) = first, then
     lead, n, w = P1.shape[:-2], P1.shape[-2], P1.shape[-1]
     P1, P2 = P1.reshape(-1, n, w), P2.reshape(-1, n, w)  # 3-dim: torch.bmm throughout
-    A1, b1, C1, _, _ = _unpack(P1)
+    Ab1, C1, eJ1 = torch.split_with_sizes(P1, (n + 1, n, n + 1), dim=-1)
     A2, b2, C2, e2, J2 = _unpack(P2)
-    CeJ = torch.bmm(C1, P2[..., 2 * n + 1:])  # [C₁η₂ | C₁J₂]
-    M = CeJ[..., 1:] + _eye(n, P1.dtype, P1.device)
+    pad, col_b = _constants(n, P1.dtype, P1.device)
+    Ce, M = torch.split_with_sizes(torch.baddbmm(pad, C1, P2[..., 2 * n + 1:]), (1, n), dim=-1)
     Minv = torch.linalg.inv_ex(M)[0]  # (batched LAPACK: faster than solve_ex beyond ~50)
-    Y = torch.bmm(Minv, torch.cat([A1, b1 + CeJ[..., :1], C1], dim=-1))
-    Z = torch.bmm(A2, Y)  # [A | b − b₂ | A₂ M⁻¹ C₁]
-    C = torch.baddbmm(C2, Z[..., n + 1:], A2.mT)
-    Jb = torch.bmm(J2, P1[..., :n + 1])  # [J₂A₁ | J₂b₁]
-    eJ = torch.baddbmm(P1[..., 2 * n + 1:], Y[..., :n].mT,
-                       torch.cat([e2 - Jb[..., n:], Jb[..., :n]], dim=-1))  # [η | J]
-    out = torch.cat([Z[..., :n], Z[..., n:n + 1] + b2, symmetric_part(C), eJ[..., :1],
-                     symmetric_part(eJ[..., 1:])], dim=-1)
+    Y = torch.bmm(Minv, torch.addcmul(P1[..., :2 * n + 1], Ce, col_b))  # M⁻¹ [A₁|b₁+C₁η₂|C₁]
+    A, b, Z_C = torch.split_with_sizes(torch.bmm(A2, Y), (n, 1, n), dim=-1)
+    C = torch.baddbmm(C2, Z_C, A2.mT)
+    JA, Jb = torch.split_with_sizes(torch.bmm(J2, Ab1), (n, 1), dim=-1)  # J₂A₁, J₂b₁
+    e, J = torch.split_with_sizes(
+        torch.baddbmm(eJ1, Y[..., :n].mT, torch.cat([e2 - Jb, JA], dim=-1)), (1, n), dim=-1)
+    out = torch.cat([A, b + b2, symmetric_part(C), e, symmetric_part(J)], dim=-1)
     return (out.view(*lead, n, w),)
 
 
 @functools.cache
-def _eye(n: int, dtype, device) -> Tensor:
-    """The (n, n) identity, made once per size, dtype and device (never written to)."""
-    return torch.eye(n, dtype=dtype, device=device)
+def _constants(n: int, dtype, device) -> tuple[Tensor, Tensor]:
+    """[0 | I] (n, 1+n), so that C₁ [η₂ | J₂] + [0 | I] = [C₁η₂ | I + C₁J₂], and e_n (2n+1,),
+    the b column of [A | b | C]; made once per size, dtype and device (never written to)."""
+    pad = torch.zeros(n, 1 + n, dtype=dtype, device=device)
+    pad[:, 1:] = torch.eye(n, dtype=dtype, device=device)
+    col_b = torch.zeros(2 * n + 1, dtype=dtype, device=device)
+    col_b[n] = 1.0
+    return pad, col_b
 
 
 def _unpack(P: Tensor) -> tuple[Tensor, ...]:
