@@ -31,7 +31,7 @@ from torch import Tensor
 
 from torch_ilqr._iterations import finish, progress_bar, report
 from torch_ilqr._sparse import to_dense
-from torch_ilqr.lqr import finite_rows
+from torch_ilqr.lqr import finite_rows, levenberg_marquardt_shift
 from torch_ilqr.parallel_box import project_candidates, solve_bounded_lq
 from torch_ilqr.parallel_lqr import solve_lq
 from torch_ilqr.result import ILQRResult, Status
@@ -175,8 +175,7 @@ class _Iteration:
         A, Bu = prob.dyn.step_jacobians(X[:, :N], U, F)
         qx, ru, qN = cost.gradients(X, U)
         Q, Qf, R = to_dense(cost.Q), to_dense(cost.Qf), cost.R
-        Rreg = R + (mu * R.diagonal(dim1=-2, dim2=-1).sum(-1) / m)[:, None, None] * torch.eye(
-            m, dtype=R.dtype, device=R.device)
+        Rreg = levenberg_marquardt_shift(R, mu)  # R + μ (tr R / m) I, (B, m, m)
         if prob.box is None:
             lq = solve_lq(A, Bu, _defects(F, X), Q, Rreg, Qf, qx, ru, qN)
         else:  # clamped controls get δu = 0 (and zero gains)
