@@ -31,7 +31,7 @@ from torch import Tensor
 
 from torch_ilqr._iterations import finish, progress_bar, report
 from torch_ilqr._sparse import to_dense
-from torch_ilqr.lqr import finite_rows
+from torch_ilqr.lqr import finite_rows, levenberg_marquardt_shift
 from torch_ilqr.parallel_box import project_candidates, solve_bounded_lq
 from torch_ilqr.parallel_lqr import solve_lq
 from torch_ilqr.result import ILQRResult, Status
@@ -175,8 +175,7 @@ class _Iteration:
         A, Bu = prob.dyn.step_jacobians(X[:, :N], U, F)
         qx, ru, qN = cost.gradients(X, U)
         Q, Qf, R = to_dense(cost.Q), to_dense(cost.Qf), cost.R
-        Rreg = R + (mu * R.diagonal(dim1=-2, dim2=-1).sum(-1) / m)[:, None, None] * torch.eye(
-            m, dtype=R.dtype, device=R.device)
+        Rreg = levenberg_marquardt_shift(R, mu)  # R + μ (tr R / m) I, (B, m, m)
         if prob.box is None:
             lq = solve_lq(A, Bu, _defects(F, X), Q, Rreg, Qf, qx, ru, qN)
         else:  # clamped controls get δu = 0 (and zero gains)
@@ -188,7 +187,7 @@ class _Iteration:
                    + (qN * dX[:, N]).sum(-1))
         h = 2.0 * (_quad(dX[:, :N], Q) + _quad(dU, R) + _quad(dX[:, N], Qf))
         need = (g + 0.5 * h) / (0.5 * dsum)  # σ making Dφ <= −½ σ Σ‖d‖₁ − ½ h
-        sigma = torch.where((dsum > 0) & (sigma < need), 1.1 * need, sigma)
+        sigma = torch.where((dsum > 0.0) & (sigma < need), 1.1 * need, sigma)
         # an exact penalty needs σ > ‖λ‖∞, λ_k = 2 (s_k + S_k δx_k) the LQ costates of J
         lam = 2.0 * (lq.s[:, 1:] + _mv(lq.S[:, 1:], dX[:, 1:]))
         sigma = torch.maximum(sigma, 1.1 * lam.abs().flatten(1).amax(-1))
@@ -203,20 +202,20 @@ class _Iteration:
         status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
         feasible_new = dmn <= self.dtol * (1.0 + Xn.abs().flatten(1).amax(-1))
         small = (J - Jn).abs() <= s.tol * J.abs()
-        status[accepted & feasible & feasible_new & small] = int(Status.CONVERGED)
         stationary = ~accepted & lq.ok & feasible & (-slope <= s.tol * J.abs())
-        status[stationary] = int(Status.CONVERGED)
+        status = _mark(status, accepted & feasible & feasible_new & small | stationary,
+                       Status.CONVERGED)
         if s.line_search:
             raise_mu = ~accepted & ~stationary
             mu_up = torch.clamp(mu * s.reg_factor, min=s.reg_min)
             mu_down = mu / s.reg_factor
             mu_down = torch.where(mu_down < s.reg_min, torch.zeros_like(mu), mu_down)
             mu = torch.where(raise_mu, mu_up, mu_down)
-            status[raise_mu & (mu > s.reg_max)] = int(Status.LINE_SEARCH_FAILED)
-            status[~finite_rows(lq.G)] = int(Status.DIVERGED)
+            status = _mark(status, raise_mu & (mu > s.reg_max), Status.LINE_SEARCH_FAILED)
+            status = _mark(status, ~finite_rows(lq.G), Status.DIVERGED)
         else:
-            status[~lq.ok] = int(Status.NOT_POSITIVE_DEFINITE)
-            status[~accepted & lq.ok | ~finite_rows(lq.G)] = int(Status.DIVERGED)
+            status = _mark(status, ~lq.ok, Status.NOT_POSITIVE_DEFINITE)
+            status = _mark(status, ~accepted & lq.ok | ~finite_rows(lq.G), Status.DIVERGED)
         return Xn, Un, Fn, Jn, dsn, dmn, mu, sigma, status, lq.G
 
     def _search(self, prob, X, U, dX, dU, phi, slope, sigma, alphas, ok, F, J, dsum, dmax,
@@ -266,6 +265,12 @@ class _Iteration:
         pick = first.clamp(max=na - 1) * Bn + torch.arange(Bn, device=X.device)
         picked = tuple(c.index_select(0, pick) for c in (Xc, Uc, Fc, Jc, dsc, dmc))
         return picked, accepted
+
+
+def _mark(status: Tensor, mask: Tensor, value: Status) -> Tensor:
+    """``status`` (B,) with ``value`` where ``mask`` (B,): a masked write without the
+    host sync of indexing by a boolean mask."""
+    return torch.where(mask, int(value), status)
 
 
 def _rows_mask(mask: Tensor, like: Tensor) -> Tensor:
