@@ -69,3 +69,18 @@ def test_bounded_batch_equals_separate_solves():
         rb = one.solve(xb, p.zero_controls())
         gb = torch.autograd.grad(rb.U.sum() + rb.cost, xb)[0]
         torch.testing.assert_close(g[b], gb, rtol=1e-8, atol=1e-10)
+
+
+def test_time_parallel_bounded_gradients_equal_sequential():
+    """A bounded time-parallel solve reaches the sequential one's KKT point, so its implicit
+    gradients (same active set, same adjoint) equal the sequential ones (rtol 1e-7)."""
+    p, seq, Q, R = _bounded_pendulum()
+    tp = ti.ILQR(p.dynamics, seq.cost, u_lower=-UMAX, u_upper=UMAX, time_parallel=True, **TOL)
+    grads = []
+    for solver in (seq, tp):
+        x0 = p.x0.clone().requires_grad_(True)
+        res = solver.solve(x0, p.zero_controls())
+        assert res.statuses()[0] == ti.Status.CONVERGED
+        grads.append(torch.autograd.grad(res.U.square().sum() + res.cost, (x0, Q, R)))
+    for a, b in zip(*grads, strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-7, atol=1e-9)
