@@ -9,6 +9,7 @@ import torch
 import torch_ilqr as ti
 from tests.beyond_helpers import one_thread, tiny_burgers  # noqa: F401 (autouse)
 from tests.conftest import DEVICES, pendulum_problem
+from torch_ilqr import compiled_lq
 from torch_ilqr.parallel_lqr import solve_lq
 
 
@@ -29,8 +30,10 @@ def test_associative_scan_of_matrix_products_equals_a_loop(N, reverse, method):
 
 
 @pytest.mark.parametrize("N", [1, 6, 31])
-@pytest.mark.parametrize("method", ["odd-even", "doubling"])
+@pytest.mark.parametrize("method", ["odd-even", "doubling", "compiled"])
 def test_affine_scan_equals_a_loop(N, method):
+    if method == "compiled" and not compiled_lq.available():
+        pytest.skip("numba is not installed")
     g = torch.Generator().manual_seed(1)
     M, c, z0 = (torch.randn(3, N, 4, 4, generator=g) / 2, torch.randn(3, N, 4, generator=g),
                 torch.randn(3, 4, generator=g))
@@ -90,10 +93,13 @@ def _sequential_lq(A, Bu, d, Q, R, Qf, q, r, qN):
             torch.stack(us, 1))
 
 
+@pytest.mark.parametrize("method", ["scan", "compiled"])
 @pytest.mark.parametrize("seed,N,n,m", [(0, 37, 4, 2), (1, 64, 3, 1), (2, 5, 6, 3)])
-def test_parallel_lq_equals_the_sequential_recursion(seed, N, n, m):
+def test_parallel_lq_equals_the_sequential_recursion(seed, N, n, m, method):
+    if method == "compiled" and not compiled_lq.available():
+        pytest.skip("numba is not installed")
     p = _random_ltv(N=N, n=n, m=m, seed=seed)
-    sol = solve_lq(**p)
+    sol = solve_lq(**p, method=method)
     S, s, G, dX, dU = _sequential_lq(**p)
     for got, want in ((sol.S, S), (sol.s, s), (sol.G, G), (sol.dX, dX), (sol.dU, dU)):
         torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-10 * float(want.abs().max()))

@@ -30,10 +30,12 @@ from torch_ilqr.scan import affine_scan
 MAX_PASSES = 4
 
 
-def control_gradient(A: Tensor, Bu: Tensor, qx: Tensor, ru: Tensor, qN: Tensor) -> Tensor:
-    """ν (B, N, m) = r_k + B_kᵀ λ_{k+1} with λ_N = q_N, λ_k = q_k + A_kᵀ λ_{k+1}."""
+def control_gradient(A: Tensor, Bu: Tensor, qx: Tensor, ru: Tensor, qN: Tensor,
+                     method: str = "auto") -> Tensor:
+    """ν (B, N, m) = r_k + B_kᵀ λ_{k+1} with λ_N = q_N, λ_k = q_k + A_kᵀ λ_{k+1};
+    ``method`` of ``solve_lq`` ("scan" scans, "compiled"/"auto" as there)."""
     N = Bu.shape[1]
-    Z = affine_scan(A.mT.flip(1), qx.flip(1), qN)  # Z_j = λ_{N−j}
+    Z = affine_scan(A.mT.flip(1), qx.flip(1), qN, method=method)  # Z_j = λ_{N−j}
     return ru + matvec(Bu.mT, Z[:, :N].flip(1))
 
 
@@ -53,16 +55,17 @@ def _pick(idx: Tensor, M: Tensor, per_member_ndim: int) -> Tensor:
 
 
 def solve_bounded_lq(A, Bu, d, Q, R, Qf, qx, ru, qN, U, lower, upper,
-                     max_passes: int = MAX_PASSES) -> tuple[ParallelLQSolution, Tensor]:
+                     max_passes: int = MAX_PASSES, method: str = "auto"
+                     ) -> tuple[ParallelLQSolution, Tensor]:
     """The active-set LQ step above: (solution with δU = 0 on the clamped controls, clamped
     (B, N, m) bool).  Q, Qf (n, n) or (B, n, n); R (B, m, m) the (regularized) control weight.
-    No control on a bound: exactly ``solve_lq``."""
+    No control on a bound: exactly ``solve_lq``.  ``method`` as in ``solve_lq``."""
     at_lo, at_hi = U <= lower, U >= upper
     if not bool((at_lo | at_hi).any()):
-        return solve_lq(A, Bu, d, Q, R, Qf, qx, ru, qN), torch.zeros_like(at_lo)
-    nu = control_gradient(A, Bu, qx, ru, qN)
+        return solve_lq(A, Bu, d, Q, R, Qf, qx, ru, qN, method), torch.zeros_like(at_lo)
+    nu = control_gradient(A, Bu, qx, ru, qN, method)
     clamped = (at_lo & (nu > 0)) | (at_hi & (nu < 0))
-    lq = _solve(A, Bu, d, Q, R, Qf, qx, ru, qN, ~clamped)
+    lq = _solve(A, Bu, d, Q, R, Qf, qx, ru, qN, ~clamped, method)
     for _ in range(max_passes):
         leave = ~clamped & ((at_lo & (lq.dU < 0)) | (at_hi & (lq.dU > 0)))
         rows = leave.flatten(1).any(-1).nonzero().squeeze(1)
@@ -72,14 +75,14 @@ def solve_bounded_lq(A, Bu, d, Q, R, Qf, qx, ru, qN, U, lower, upper,
         sub = _solve(*(t.index_select(0, rows) for t in (A, Bu, d)), _pick(rows, Q, 3),
                      R.index_select(0, rows), _pick(rows, Qf, 3),
                      *(t.index_select(0, rows) for t in (qx, ru, qN)),
-                     ~clamped.index_select(0, rows))
+                     ~clamped.index_select(0, rows), method)
         lq = _merge(lq, rows, sub)
     return lq, clamped
 
 
-def _solve(A, Bu, d, Q, R, Qf, qx, ru, qN, free) -> ParallelLQSolution:
+def _solve(A, Bu, d, Q, R, Qf, qx, ru, qN, free, method) -> ParallelLQSolution:
     Bf, Rf, rf = restrict(Bu, R, ru, free)
-    return solve_lq(A, Bf, d, Q, Rf, Qf, qx, rf, qN)
+    return solve_lq(A, Bf, d, Q, Rf, Qf, qx, rf, qN, method)
 
 
 def _merge(whole: ParallelLQSolution, rows: Tensor, part: ParallelLQSolution
@@ -95,15 +98,15 @@ def _merge(whole: ParallelLQSolution, rows: Tensor, part: ParallelLQSolution
 
 
 def project_candidates(X: Tensor, U: Tensor, dX: Tensor, dU: Tensor, alphas: Tensor, A: Tensor,
-                       Bu: Tensor, K: Tensor, lower: Tensor, upper: Tensor
-                       ) -> tuple[Tensor, Tensor]:
+                       Bu: Tensor, K: Tensor, lower: Tensor, upper: Tensor,
+                       method: str = "auto") -> tuple[Tensor, Tensor]:
     """Line-search candidates on the box, as the linear model of the sequential forward pass
     u = clamp(ū + α k + K δx): with e = clamp(U + α δU) − (U + α δU) the clipped part and D
     the unclipped entries, the states move by α δX + c with c⁺ = (A + B D K) c + B e (one
     affine scan) and U_α = clamp(U + α δU + D K c).  Moving X by α δX alone would open the
     defects B e wherever a control is clipped.
     X, dX (B, N+1, n), U, dU, lower, upper (B, N, m), K (B, N, m, n), alphas (na,) ->
-    (X_α (na, B, N+1, n), U_α (na, B, N, m))."""
+    (X_α (na, B, N+1, n), U_α (na, B, N, m)); ``method`` as in ``solve_lq``."""
     a = alphas[:, None, None, None]
     Ut = U.unsqueeze(0) + a * dU.unsqueeze(0)
     Uc = torch.minimum(torch.maximum(Ut, lower), upper)
@@ -117,7 +120,7 @@ def project_candidates(X: Tensor, U: Tensor, dX: Tensor, dU: Tensor, alphas: Ten
     Bm, Km = Bu.index_select(0, member), K.index_select(0, member)
     DK = Km * e.index_select(0, rows).eq(0).unsqueeze(-1).to(K.dtype)
     c = affine_scan(A.index_select(0, member) + Bm @ DK, matvec(Bm, e.index_select(0, rows)),
-                    X.new_zeros(rows.numel(), X.shape[-1]))
+                    X.new_zeros(rows.numel(), X.shape[-1]), method=method)
     Xc = Xc.flatten(0, 1).index_add(0, rows, c).view_as(Xc)
     Uf = Uc.flatten(0, 1).index_add(0, rows, matvec(DK, c[:, :N]))
     return Xc, torch.minimum(torch.maximum(Uf.view_as(Uc), lower), upper)

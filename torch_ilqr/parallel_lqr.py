@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torch_ilqr import compiled_lq
 from torch_ilqr._linalg import symmetric_part
 from torch_ilqr.lqr import _solve_positive_definite
 from torch_ilqr.scan import affine_scan, associative_scan
@@ -106,9 +107,21 @@ def value_functions(A, Bu, d, Q, R, Qf, q, r, qN) -> tuple[Tensor, Tensor]:
     return S, -eta.squeeze(-1)
 
 
-def solve_lq(A, Bu, d, Q, R, Qf, q, r, qN) -> ParallelLQSolution:
-    """The LQ problem above: value functions, gains and the optimal (δX, δU), all by scans."""
+LQ_METHODS = ("auto", "scan", "compiled")
+
+
+def solve_lq(A, Bu, d, Q, R, Qf, q, r, qN, method: str = "auto") -> ParallelLQSolution:
+    """The LQ problem above: value functions, gains and the optimal (δX, δU).
+
+    ``method``: "scan" (the associative scans: O(log N) depth), "compiled" (the O(N) Riccati
+    recursion as one compiled loop, ``compiled_lq``: CPU, numba, no grad) or "auto" (compiled
+    where ``compiled_lq.applies``: a CPU, numba installed, n <= compiled_lq.MAX_N)."""
+    if method not in LQ_METHODS:
+        raise ValueError(f"method must be one of {LQ_METHODS}, got {method!r}")
     Bn, N, n, m = Bu.shape
+    if compiled_lq.chosen(method, A, Bu, d, Q, R, Qf, q, r, qN, n=n):
+        out = compiled_lq.lq_solve(A, Bu, d, Q, R, Qf, q, r, qN)
+        return ParallelLQSolution(*(t.to(A.device) for t in out))
     S, s = value_functions(A, Bu, d, Q, R, Qf, q, r, qN)
     S1, s1 = S[:, 1:], s[:, 1:]
     SB = S1 @ Bu
@@ -118,7 +131,7 @@ def solve_lq(A, Bu, d, Q, R, Qf, q, r, qN) -> ParallelLQSolution:
     G, pd = _solve_positive_definite(0.5 * (Quu + Quu.mT), rhs)
     G = -G
     K = G[..., 1:]
-    dX = affine_scan(A + Bu @ K, _mv(Bu, G[..., 0]) + d, A.new_zeros(Bn, n))
+    dX = affine_scan(A + Bu @ K, _mv(Bu, G[..., 0]) + d, A.new_zeros(Bn, n), method="scan")
     dU = G[..., 0] + _mv(K, dX[:, :N])
     finite = torch.isfinite(G).flatten(1).all(-1) & torch.isfinite(dX).flatten(1).all(-1)
     return ParallelLQSolution(S, s, G, dX, dU, pd.all(-1) & finite)

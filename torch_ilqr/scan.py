@@ -17,9 +17,14 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
+from torch_ilqr import compiled_lq
+
 Elems = tuple[Tensor, ...]
 Combine = Callable[[Elems, Elems], Elems]
 METHODS = ("auto", "odd-even", "doubling")
+# affine_scan's methods besides: "scan" (the scans' own "auto": never compiled), "compiled"
+# (a compiled sequential recursion, ``compiled_lq``)
+AFFINE_METHODS = (*METHODS, "scan", "compiled")
 # "auto" scans elements of at most this many entries in all (every tensor, every step) by
 # doubling: below it the calls' dispatch, not their arithmetic, sets the time (measured on
 # the latency benchmark: faster for the pendulum, N = 100, and a 5-state ROM at N = 50; slower
@@ -117,12 +122,18 @@ def _compose_affine(first: Elems, then: Elems) -> Elems:
 def affine_scan(M: Tensor, c: Tensor, z0: Tensor, method: str = "auto") -> Tensor:
     """z_{t+1} = M_t z_t + c_t for all t at once. M (B, N, n, n), c (B, N, n), z0 (B, n)
     -> Z (B, N+1, n) with Z_0 = z0 (the prefix compositions of the maps, applied to z0).
-    ``method`` as in ``associative_scan``."""
+    ``method``: "compiled" (the recursion itself as one compiled loop: numba, CPU, no grad),
+    "scan" (``associative_scan``'s "auto"), "odd-even" or "doubling" (as in
+    ``associative_scan``), or "auto": compiled where ``compiled_lq.applies``, else "scan"."""
     if M.ndim != 4 or c.shape != M.shape[:-1] or z0.shape != (M.shape[0], M.shape[-1]):
         raise ValueError(f"M must be (B, N, n, n), c (B, N, n), z0 (B, n); got "
                          f"{tuple(M.shape)}, {tuple(c.shape)}, {tuple(z0.shape)}")
+    if method not in AFFINE_METHODS:
+        raise ValueError(f"method must be one of {AFFINE_METHODS}, got {method!r}")
+    if compiled_lq.chosen(method, M, c, z0, n=M.shape[-1]):
+        return compiled_lq.linear_recursion(M, c, z0).to(M.device)
     (P,) = associative_scan(_compose_affine, (torch.cat([M, c.unsqueeze(-1)], dim=-1),), dim=1,
-                            method=method)
+                            method="auto" if method == "scan" else method)
     n = M.shape[-1]
     Z = (P[..., :n] @ z0[:, None, :, None]).squeeze(-1) + P[..., n]
     return torch.cat([z0.unsqueeze(1), Z], dim=1)

@@ -33,7 +33,7 @@ from torch_ilqr._iterations import finish, progress_bar, report
 from torch_ilqr._sparse import to_dense
 from torch_ilqr.lqr import finite_rows, levenberg_marquardt_shift
 from torch_ilqr.parallel_box import project_candidates, solve_bounded_lq
-from torch_ilqr.parallel_lqr import solve_lq
+from torch_ilqr.parallel_lqr import LQ_METHODS, solve_lq
 from torch_ilqr.result import ILQRResult, Status
 
 INITS = ("rollout", "constant")
@@ -48,16 +48,23 @@ class TimeParallel:
       (simulate U0 from x0: one sequential pass before the iterations, so the first iterate
       is the sequential solver's; ~5x slower for backward Euler on the r = 5 Burgers ROM).
     defect_tol: relative defect bound for convergence (None: max(1e-10, 100 eps)).
+    lq_method: how the LQ subproblems and linear recursions are solved: "scan" (associative
+      scans, O(log N) depth: for GPUs), "compiled" (the O(N) recursions as compiled loops,
+      ``torch_ilqr.compiled_lq``: CPU, needs numba) or "auto" (compiled on a CPU with numba
+      for n <= compiled_lq.MAX_N, else scans).  Same solutions to rounding.
     """
 
     init: str = "constant"
     defect_tol: float | None = None
+    lq_method: str = "auto"
 
     def __post_init__(self):
         if self.init not in INITS:
             raise ValueError(f"init must be one of {INITS}, got {self.init!r}")
         if self.defect_tol is not None and not self.defect_tol > 0:
             raise ValueError(f"defect_tol must be > 0 or None, got {self.defect_tol}")
+        if self.lq_method not in LQ_METHODS:
+            raise ValueError(f"lq_method must be one of {LQ_METHODS}, got {self.lq_method!r}")
 
 
 def options(value) -> TimeParallel | None:
@@ -109,8 +116,8 @@ def _defects(F: Tensor, X: Tensor) -> Tensor:
 
 def _merit_terms(cost, X, U, F):
     """(J (B,), Σ‖d‖₁ (B,), max|d| (B,)) at (X, U) with F = F(X, U)."""
-    d = _defects(F, X)
-    return cost.evaluate(X, U), d.abs().flatten(1).sum(-1), d.abs().flatten(1).amax(-1)
+    d = _defects(F, X).abs_().flatten(1)
+    return cost.evaluate(X, U), d.sum(-1), d.amax(-1)
 
 
 def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logger, progress,
@@ -139,7 +146,7 @@ def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logg
     history = [J.clone()]
     if logger is not None:
         logger.on_iteration(0, J, {"active": Bt, "mu": mu})
-    step = _Iteration(ilqr, dtol)
+    step = _Iteration(ilqr, dtol, opts.lq_method)
 
     bar = progress_bar(ilqr.max_iter, progress)
     for it in range(1, ilqr.max_iter + 1):
@@ -165,9 +172,10 @@ def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logg
 class _Iteration:
     """One Gauss–Newton multiple-shooting iteration for the active members."""
 
-    def __init__(self, ilqr, dtol: float):
+    def __init__(self, ilqr, dtol: float, lq_method: str = "auto"):
         self.s = ilqr
         self.dtol = dtol
+        self.method = lq_method
 
     def __call__(self, prob: _Problem, X, U, F, J, dsum, dmax, mu, sigma):
         s, cost = self.s, prob.cost
@@ -177,10 +185,10 @@ class _Iteration:
         Q, Qf, R = to_dense(cost.Q), to_dense(cost.Qf), cost.R
         Rreg = levenberg_marquardt_shift(R, mu)  # R + μ (tr R / m) I, (B, m, m)
         if prob.box is None:
-            lq = solve_lq(A, Bu, _defects(F, X), Q, Rreg, Qf, qx, ru, qN)
+            lq = solve_lq(A, Bu, _defects(F, X), Q, Rreg, Qf, qx, ru, qN, self.method)
         else:  # clamped controls get δu = 0 (and zero gains)
             lq, _ = solve_bounded_lq(A, Bu, _defects(F, X), Q, Rreg, Qf, qx, ru, qN, U,
-                                     prob.box.lower, prob.box.upper)
+                                     prob.box.lower, prob.box.upper, method=self.method)
         dX, dU = lq.dX, lq.dU
         # model of J (full scale) along the step: slope g = ∇J·δ, curvature h = δᵀ∇²J δ
         g = 2.0 * ((qx * dX[:, :N]).flatten(1).sum(-1) + (ru * dU).flatten(1).sum(-1)
@@ -226,9 +234,11 @@ class _Iteration:
         old = (X, U, F, J, dsum, dmax)
         picked, accepted = self._try(prob, X, U, dX, dU, phi, slope, sigma, alphas[:1], ok,
                                      A, Bu, K)
+        retry = (~accepted & ok).nonzero().squeeze(1)
+        if retry.numel() == 0 and bool(accepted.all()):
+            return (*picked, accepted)
         out = [torch.where(_rows_mask(accepted, c), c, o) for c, o in zip(picked, old,
                                                                           strict=True)]
-        retry = (~accepted & ok).nonzero().squeeze(1)
         if len(alphas) > 1 and retry.numel() > 0:
             sub = _rows(retry, X, U, dX, dU, phi, slope, sigma, ok, A, Bu, K)
             p2, acc2 = self._try(prob.select(retry), *sub[:7], alphas[1:], *sub[7:])
@@ -252,15 +262,18 @@ class _Iteration:
             Uc = (U.unsqueeze(0) + a[:, None, None, None] * dU.unsqueeze(0)).flatten(0, 1)
         else:
             Xc, Uc = (c.flatten(0, 1) for c in project_candidates(
-                X, U, dX, dU, a, A, Bu, K, prob.box.lower, prob.box.upper))
+                X, U, dX, dU, a, A, Bu, K, prob.box.lower, prob.box.upper, self.method))
         rep = prob if na == 1 else prob.select(torch.arange(Bn, device=X.device).repeat(na))
         Fc = rep.step_all(Xc, Uc)
         Jc, dsc, dmc = _merit_terms(rep.cost, Xc, Uc, Fc)
-        good = finite_rows(Xc, Fc, Jc).reshape(na, Bn) & ok.unsqueeze(0)
+        # J + Σ|d| is finite iff J, F and X_1..N are (X_0 = x0 is never moved)
+        good = torch.isfinite(Jc + dsc).reshape(na, Bn) & ok.unsqueeze(0)
         if s.line_search:
             phic = (Jc + sigma.repeat(na) * dsc).reshape(na, Bn)
             good &= (phic < phi) & (phic - phi <= s.armijo * a[:, None] * slope)
         accepted = good.any(0)
+        if na == 1:
+            return (Xc, Uc, Fc, Jc, dsc, dmc), accepted
         first = torch.where(good, torch.arange(na, device=X.device)[:, None], na).amin(0)
         pick = first.clamp(max=na - 1) * Bn + torch.arange(Bn, device=X.device)
         picked = tuple(c.index_select(0, pick) for c in (Xc, Uc, Fc, Jc, dsc, dmc))

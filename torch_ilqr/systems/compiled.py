@@ -18,18 +18,13 @@ Compiled on first use (~1 s per kernel and dtype), cached on disk where numba ca
 
 from __future__ import annotations
 
-from functools import cache
-
 import numpy as np
 
+from torch_ilqr import _numba
 
-@cache
-def _kernels():
-    try:
-        import numba
-    except ImportError:
-        return None
-    jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+@_numba.kernels
+def _kernels(jit):
 
     @jit
     def cyclic_solve(lo, d, up, rhs, out, c, z):  # pragma: no cover - compiled

@@ -1,0 +1,234 @@
+"""Compiled (numba) sequential solves for the time-parallel mode on a CPU: the LQ subproblem
+with defects by the Riccati recursion, and linear recursions z_{t+1} = M_t z_t + c_t.
+
+On a CPU the scans' O(log N) depth buys nothing: at small n every combine (an n × n inverse
+and ~10 products, 34 torch calls) costs its dispatch, not its arithmetic, and the scan does
+several times the recursion's flops.  The O(N) recursion as one compiled loop over
+(member, step) does the same solve in microseconds.  ``parallel_lqr.solve_lq`` and
+``scan.affine_scan`` use these kernels under ``method="auto"`` on a CPU when numba is
+installed (``pip install torch-ilqr[fast]``), no input requires grad and n <= MAX_N.
+
+Problem and shapes as ``torch_ilqr.parallel_lqr`` (half-cost convention):
+  A (B, N, n, n), Bu (B, N, n, m), d, q (B, N, n), r (B, N, m), q_N (B, n);
+  Q, Q_f (n, n) or (B, n, n); R (m, m), (B, m, m) or (B, N, m, m).
+Single-threaded; compiled on first use per dtype (~2 s), cached on disk where numba can write.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from torch_ilqr import _numba
+
+# beyond this state size the compiled loops (no BLAS) lose to the scans' batched products
+MAX_N = 16
+
+
+@_numba.kernels
+def _kernels(jit):
+
+    @jit
+    def lq_sweep(A, Bu, d, Q, R, Qf, q, r, qN, S, s, G, dX, dU, ok):  # pragma: no cover
+        Bn, N, n, m = Bu.shape
+        SA = np.empty((n, n), A.dtype)
+        SB = np.empty((n, m), A.dtype)
+        w = np.empty(n, A.dtype)
+        H = np.empty((m, 1 + n), A.dtype)  # [Q_u | Q_ux]
+        L = np.empty((m, m), A.dtype)       # Cholesky factor of Q_uu
+        for b in range(Bn):
+            bq, bf, br = min(b, Q.shape[0] - 1), min(b, Qf.shape[0] - 1), min(b, R.shape[0] - 1)
+            per_step = R.shape[1] > 1
+            for i in range(n):
+                s[b, N, i] = qN[b, i]
+                for j in range(n):
+                    S[b, N, i, j] = Qf[bf, i, j]
+            good = True
+            for t in range(N - 1, -1, -1):
+                St, At, Bt = S[b, t + 1], A[b, t], Bu[b, t]
+                for i in range(n):
+                    acc = s[b, t + 1, i]
+                    for l in range(n):
+                        acc += St[i, l] * d[b, t, l]
+                    w[i] = acc  # s + S d
+                    for j in range(n):
+                        acc = 0.0
+                        for l in range(n):
+                            acc += St[i, l] * At[l, j]
+                        SA[i, j] = acc
+                    for c in range(m):
+                        acc = 0.0
+                        for l in range(n):
+                            acc += St[i, l] * Bt[l, c]
+                        SB[i, c] = acc
+                Rt = R[br, t if per_step else 0]
+                for a in range(m):
+                    acc = r[b, t, a]
+                    for i in range(n):
+                        acc += Bt[i, a] * w[i]
+                    H[a, 0] = acc
+                    for j in range(n):
+                        acc = 0.0
+                        for i in range(n):
+                            acc += Bt[i, a] * SA[i, j]
+                        H[a, 1 + j] = acc
+                    for c in range(a + 1):  # lower triangle of Q_uu = R + BᵀSB, factored
+                        acc = 0.5 * (Rt[a, c] + Rt[c, a])
+                        for i in range(n):
+                            acc += Bt[i, a] * SB[i, c]
+                        for e in range(c):
+                            acc -= L[a, e] * L[c, e]
+                        if c < a:
+                            L[a, c] = acc / L[c, c]
+                        elif acc > 0.0:
+                            L[a, a] = np.sqrt(acc)
+                        else:
+                            good = False
+                            break
+                    if not good:
+                        break
+                if not good:
+                    break
+                Gt = G[b, t]
+                for j in range(1 + n):  # G = −Q_uu⁻¹ [Q_u | Q_ux]: forward, back substitution
+                    for a in range(m):
+                        acc = H[a, j]
+                        for e in range(a):
+                            acc -= L[a, e] * Gt[e, j]
+                        Gt[a, j] = acc / L[a, a]
+                    for a in range(m - 1, -1, -1):
+                        acc = Gt[a, j]
+                        for e in range(a + 1, m):
+                            acc -= L[e, a] * Gt[e, j]
+                        Gt[a, j] = acc / L[a, a]
+                    for a in range(m):
+                        Gt[a, j] = -Gt[a, j]
+                for i in range(n):  # S_t = Q + AᵀSA + Q_uxᵀ K,  s_t = q + Aᵀ(s + S d) + Q_uxᵀ k
+                    acc = q[b, t, i]
+                    for l in range(n):
+                        acc += At[l, i] * w[l]
+                    for a in range(m):
+                        acc += H[a, 1 + i] * Gt[a, 0]
+                    s[b, t, i] = acc
+                    for j in range(i + 1):
+                        acc = 0.5 * (Q[bq, i, j] + Q[bq, j, i])
+                        for l in range(n):
+                            acc += At[l, i] * SA[l, j]
+                        for a in range(m):
+                            acc += 0.5 * (H[a, 1 + i] * Gt[a, 1 + j] + H[a, 1 + j] * Gt[a, 1 + i])
+                        S[b, t, i, j] = acc
+                        S[b, t, j, i] = acc
+            if not good:  # not positive definite: no step (NaN where Q_uu itself was not finite)
+                fill = 0.0
+                for a in range(m):
+                    for c in range(m):
+                        if not np.isfinite(R[br, 0, a, c]):
+                            fill = np.nan
+                S[b] = fill
+                s[b] = fill
+                G[b] = fill
+                dX[b] = fill
+                dU[b] = fill
+                ok[b] = False
+                continue
+            finite = True
+            for i in range(n):
+                dX[b, 0, i] = 0.0
+            for t in range(N):
+                Gt, xt = G[b, t], dX[b, t]
+                for a in range(m):
+                    acc = Gt[a, 0]
+                    for i in range(n):
+                        acc += Gt[a, 1 + i] * xt[i]
+                    dU[b, t, a] = acc
+                    finite &= np.isfinite(acc)
+                for i in range(n):
+                    acc = d[b, t, i]
+                    for j in range(n):
+                        acc += A[b, t, i, j] * xt[j]
+                    for a in range(m):
+                        acc += Bu[b, t, i, a] * dU[b, t, a]
+                    dX[b, t + 1, i] = acc
+                    finite &= np.isfinite(acc)
+            for t in range(N):
+                for a in range(m):
+                    for j in range(1 + n):
+                        finite &= np.isfinite(G[b, t, a, j])
+            ok[b] = finite
+
+    @jit
+    def linear_recursion(M, c, z0, Z):  # pragma: no cover - compiled
+        Bn, N, n = c.shape
+        for b in range(Bn):
+            for i in range(n):
+                Z[b, 0, i] = z0[b, i]
+            for t in range(N):
+                for i in range(n):
+                    acc = c[b, t, i]
+                    for j in range(n):
+                        acc += M[b, t, i, j] * Z[b, t, j]
+                    Z[b, t + 1, i] = acc
+
+    return lq_sweep, linear_recursion
+
+
+def available() -> bool:
+    """True when numba is importable (the kernels compile on their first call)."""
+    return _kernels() is not None
+
+
+def applies(*tensors: Tensor, n: int) -> bool:
+    """Whether ``method="auto"`` should take the compiled path for these inputs: numba
+    installed, every tensor on the CPU in float32/64 and not requiring grad, n <= MAX_N."""
+    return (n <= MAX_N and available()
+            and all(t.device.type == "cpu" and not t.requires_grad
+                    and t.dtype in (torch.float32, torch.float64) for t in tensors))
+
+
+def chosen(method: str, *tensors: Tensor, n: int) -> bool:
+    """Whether a solver's ``method`` ("compiled", "auto" or a scan method) takes the compiled
+    path; "compiled" where it cannot run is a ValueError naming what is missing."""
+    if method != "compiled":
+        return method == "auto" and applies(*tensors, n=n)
+    if not available():
+        raise ValueError('method="compiled" needs numba: pip install "torch-ilqr[fast]"')
+    bad = [tuple(t.shape) for t in tensors if t.device.type != "cpu" or t.requires_grad
+           or t.dtype not in (torch.float32, torch.float64)]
+    if bad:
+        raise ValueError('method="compiled" runs on CPU float32/float64 tensors that do not '
+                         f"require grad; got inputs of shapes {bad} that do not qualify")
+    return True
+
+
+def _array(t: Tensor, dtype) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().numpy(), dtype=dtype)
+
+
+def lq_solve(A, Bu, d, Q, R, Qf, q, r, qN):
+    """The LQ problem by one compiled Riccati recursion per member.  Returns S (B, N+1, n, n),
+    s (B, N+1, n), G = [k | K] (B, N, m, 1+n), dX (B, N+1, n), dU (B, N, m), ok (B,) bool:
+    every Q_uu positive definite (else that member's outputs are 0, NaN if R was not finite)
+    and everything finite."""
+    Bn, N, n, m = Bu.shape
+    dt = np.float64 if A.dtype == torch.float64 else np.float32
+    Rm = R if R.ndim == 4 else (R if R.ndim == 3 else R.unsqueeze(0)).unsqueeze(1)
+    Qm, Qfm = (M if M.ndim == 3 else M.unsqueeze(0) for M in (Q, Qf))
+    arrays = [_array(t, dt) for t in (A, Bu, d, Qm, Rm, Qfm, q, r, qN)]
+    S = np.empty((Bn, N + 1, n, n), dt)
+    s = np.empty((Bn, N + 1, n), dt)
+    G = np.empty((Bn, N, m, 1 + n), dt)
+    dX = np.empty((Bn, N + 1, n), dt)
+    dU = np.empty((Bn, N, m), dt)
+    ok = np.empty(Bn, np.bool_)
+    _kernels()[0](*arrays, S, s, G, dX, dU, ok)
+    return tuple(torch.from_numpy(a) for a in (S, s, G, dX, dU, ok))
+
+
+def linear_recursion(M: Tensor, c: Tensor, z0: Tensor) -> Tensor:
+    """Z (B, N+1, n) with Z_0 = z0, Z_{t+1} = M_t Z_t + c_t; M (B, N, n, n), c (B, N, n)."""
+    Bn, N, n = c.shape
+    dt = np.float64 if c.dtype == torch.float64 else np.float32
+    Z = np.empty((Bn, N + 1, n), dt)
+    _kernels()[1](_array(M, dt), _array(c, dt), _array(z0, dt), Z)
+    return torch.from_numpy(Z)
