@@ -56,10 +56,10 @@ def test_compiled_lq_float32_and_auto_choice():
     comp, scan = solve_lq(**p, method="compiled"), solve_lq(**p, method="scan")
     assert comp.G.dtype == torch.float32
     torch.testing.assert_close(comp.dU, scan.dU, rtol=2e-4, atol=2e-4 * float(scan.dU.abs().max()))
-    assert compiled_lq.applies(*p.values(), n=3)
-    assert not compiled_lq.applies(*p.values(), n=compiled_lq.MAX_N + 1)
+    assert compiled_lq.applies(*p.values())
+    assert not compiled_lq.applies(*p.values(), torch.zeros(2, dtype=torch.complex64))
     p["q"].requires_grad_(True)  # autograd through the scans: "auto" must not compile
-    assert not compiled_lq.applies(*p.values(), n=3)
+    assert not compiled_lq.applies(*p.values())
     with pytest.raises(ValueError, match="do not require grad"):
         solve_lq(**p, method="compiled")
     assert solve_lq(**p).dU.requires_grad

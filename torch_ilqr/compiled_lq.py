@@ -1,12 +1,13 @@
 """Compiled (numba) sequential solves for the time-parallel mode on a CPU: the LQ subproblem
 with defects by the Riccati recursion, and linear recursions z_{t+1} = M_t z_t + c_t.
 
-On a CPU the scans' O(log N) depth buys nothing: at small n every combine (an n × n inverse
-and ~10 products, 34 torch calls) costs its dispatch, not its arithmetic, and the scan does
-several times the recursion's flops.  The O(N) recursion as one compiled loop over
-(member, step) does the same solve in microseconds.  ``parallel_lqr.solve_lq`` and
-``scan.affine_scan`` use these kernels under ``method="auto"`` on a CPU when numba is
-installed (``pip install torch-ilqr[fast]``), no input requires grad and n <= MAX_N.
+On a CPU the scans' O(log N) depth buys nothing: every combine (an n × n inverse and ~10
+products, 34 torch calls) costs its dispatch at small n, and the scan does several times the
+recursion's flops at any n.  The O(N) recursion as one compiled loop over (member, step) does
+the same solve 8-34x faster at n = 2 to 101 (``benchmarks/bench_latency.py --lq``); from
+n = BLAS_MIN_N its two n³ products per step call BLAS.  ``parallel_lqr.solve_lq`` and
+``scan.affine_scan`` use these kernels under ``method="auto"`` for CPU tensors that do not
+require grad, when numba is installed (``pip install torch-ilqr[fast]``).
 
 Problem and shapes as ``torch_ilqr.parallel_lqr`` (half-cost convention):
   A (B, N, n, n), Bu (B, N, n, m), d, q (B, N, n), r (B, N, m), q_N (B, n);
@@ -22,8 +23,8 @@ from torch import Tensor
 
 from torch_ilqr import _numba
 
-# beyond this state size the compiled loops (no BLAS) lose to the scans' batched products
-MAX_N = 16
+# from this state size on, the n³ products S A and Aᵀ(S A) call BLAS (np.dot) in the kernel
+BLAS_MIN_N = 12
 
 
 @_numba.kernels
@@ -32,48 +33,49 @@ def _kernels(jit):
     @jit
     def lq_sweep(A, Bu, d, Q, R, Qf, q, r, qN, S, s, G, dX, dU, ok):  # pragma: no cover
         Bn, N, n, m = Bu.shape
-        SA = np.empty((n, n), A.dtype)
-        SB = np.empty((n, m), A.dtype)
-        w = np.empty(n, A.dtype)
+        blas = n >= BLAS_MIN_N  # the two n³ products by BLAS (np.dot), else as loops
+        SA, P = np.empty((n, n), A.dtype), np.empty((n, n), A.dtype)
+        SB, w = np.empty((n, m), A.dtype), np.empty(n, A.dtype)
         H = np.empty((m, 1 + n), A.dtype)  # [Q_u | Q_ux]
-        L = np.empty((m, m), A.dtype)       # Cholesky factor of Q_uu
+        L = np.empty((m, m), A.dtype)      # Cholesky factor of Q_uu
         for b in range(Bn):
             bq, bf, br = min(b, Q.shape[0] - 1), min(b, Qf.shape[0] - 1), min(b, R.shape[0] - 1)
             per_step = R.shape[1] > 1
-            for i in range(n):
-                s[b, N, i] = qN[b, i]
-                for j in range(n):
-                    S[b, N, i, j] = Qf[bf, i, j]
+            s[b, N] = qN[b]
+            S[b, N] = Qf[bf]
             good = True
             for t in range(N - 1, -1, -1):
                 St, At, Bt = S[b, t + 1], A[b, t], Bu[b, t]
+                if blas:
+                    np.dot(St, At, SA)
+                # (the inner loops run along contiguous rows: they vectorize)
                 for i in range(n):
                     acc = s[b, t + 1, i]
                     for l in range(n):
                         acc += St[i, l] * d[b, t, l]
                     w[i] = acc  # s + S d
-                    for j in range(n):
-                        acc = 0.0
-                        for l in range(n):
-                            acc += St[i, l] * At[l, j]
-                        SA[i, j] = acc
-                    for c in range(m):
-                        acc = 0.0
-                        for l in range(n):
-                            acc += St[i, l] * Bt[l, c]
-                        SB[i, c] = acc
+                    if not blas:
+                        SA[i] = 0.0
+                    SB[i] = 0.0
+                    for l in range(n):
+                        sil = St[i, l]
+                        if not blas:
+                            for j in range(n):
+                                SA[i, j] += sil * At[l, j]
+                        for c in range(m):
+                            SB[i, c] += sil * Bt[l, c]
+                H[:, 0] = r[b, t]  # [Q_u | Q_ux] = [r + Bᵀw | BᵀSA]
+                H[:, 1:] = 0.0
+                for i in range(n):
+                    wi = w[i]
+                    for a in range(m):
+                        bia = Bt[i, a]
+                        H[a, 0] += bia * wi
+                        for j in range(n):
+                            H[a, 1 + j] += bia * SA[i, j]
                 Rt = R[br, t if per_step else 0]
-                for a in range(m):
-                    acc = r[b, t, a]
-                    for i in range(n):
-                        acc += Bt[i, a] * w[i]
-                    H[a, 0] = acc
-                    for j in range(n):
-                        acc = 0.0
-                        for i in range(n):
-                            acc += Bt[i, a] * SA[i, j]
-                        H[a, 1 + j] = acc
-                    for c in range(a + 1):  # lower triangle of Q_uu = R + BᵀSB, factored
+                for a in range(m):  # Q_uu = R + BᵀSB, factored row by row (lower triangle)
+                    for c in range(a + 1):
                         acc = 0.5 * (Rt[a, c] + Rt[c, a])
                         for i in range(n):
                             acc += Bt[i, a] * SB[i, c]
@@ -102,29 +104,36 @@ def _kernels(jit):
                         for e in range(a + 1, m):
                             acc -= L[e, a] * Gt[e, j]
                         Gt[a, j] = acc / L[a, a]
-                    for a in range(m):
-                        Gt[a, j] = -Gt[a, j]
-                for i in range(n):  # S_t = Q + AᵀSA + Q_uxᵀ K,  s_t = q + Aᵀ(s + S d) + Q_uxᵀ k
-                    acc = q[b, t, i]
-                    for l in range(n):
-                        acc += At[l, i] * w[l]
-                    for a in range(m):
-                        acc += H[a, 1 + i] * Gt[a, 0]
-                    s[b, t, i] = acc
-                    for j in range(i + 1):
-                        acc = 0.5 * (Q[bq, i, j] + Q[bq, j, i])
-                        for l in range(n):
-                            acc += At[l, i] * SA[l, j]
-                        for a in range(m):
-                            acc += 0.5 * (H[a, 1 + i] * Gt[a, 1 + j] + H[a, 1 + j] * Gt[a, 1 + i])
-                        S[b, t, i, j] = acc
-                        S[b, t, j, i] = acc
-            if not good:  # not positive definite: no step (NaN where Q_uu itself was not finite)
-                fill = 0.0
+                Gt *= -1.0
+                # S_t = sym(Q + AᵀSA + Q_uxᵀ K),  s_t = q + Aᵀ(s + S d) + Q_uxᵀ k
+                st = s[b, t]
+                st[:] = q[b, t]
+                if blas:
+                    np.dot(At.T, SA, P)
+                else:
+                    P[:] = 0.0
+                for l in range(n):
+                    wl = w[l]
+                    for i in range(n):
+                        ali = At[l, i]
+                        st[i] += ali * wl
+                        if not blas:
+                            for j in range(n):
+                                P[i, j] += ali * SA[l, j]
                 for a in range(m):
-                    for c in range(m):
-                        if not np.isfinite(R[br, 0, a, c]):
-                            fill = np.nan
+                    for i in range(n):
+                        hai = H[a, 1 + i]
+                        st[i] += hai * Gt[a, 0]
+                        for j in range(n):
+                            P[i, j] += hai * Gt[a, 1 + j]
+                Sn = S[b, t]
+                for i in range(n):
+                    for j in range(i + 1):
+                        v = 0.5 * (P[i, j] + P[j, i] + Q[bq, i, j] + Q[bq, j, i])
+                        Sn[i, j] = v
+                        Sn[j, i] = v
+            if not good:  # not positive definite: no step (NaN where Q_uu itself was not finite)
+                fill = 0.0 if np.isfinite(SB).all() and np.isfinite(Rt).all() else np.nan
                 S[b] = fill
                 s[b] = fill
                 G[b] = fill
@@ -132,30 +141,23 @@ def _kernels(jit):
                 dU[b] = fill
                 ok[b] = False
                 continue
-            finite = True
-            for i in range(n):
-                dX[b, 0, i] = 0.0
+            dX[b, 0] = 0.0
             for t in range(N):
-                Gt, xt = G[b, t], dX[b, t]
+                Gt, xt, xn = G[b, t], dX[b, t], dX[b, t + 1]
                 for a in range(m):
                     acc = Gt[a, 0]
                     for i in range(n):
                         acc += Gt[a, 1 + i] * xt[i]
                     dU[b, t, a] = acc
-                    finite &= np.isfinite(acc)
                 for i in range(n):
                     acc = d[b, t, i]
                     for j in range(n):
                         acc += A[b, t, i, j] * xt[j]
                     for a in range(m):
                         acc += Bu[b, t, i, a] * dU[b, t, a]
-                    dX[b, t + 1, i] = acc
-                    finite &= np.isfinite(acc)
-            for t in range(N):
-                for a in range(m):
-                    for j in range(1 + n):
-                        finite &= np.isfinite(G[b, t, a, j])
-            ok[b] = finite
+                    xn[i] = acc
+            ok[b] = np.isfinite(G[b]).all() and np.isfinite(dX[b]).all() and \
+                np.isfinite(dU[b]).all()
 
     @jit
     def linear_recursion(M, c, z0, Z):  # pragma: no cover - compiled
@@ -178,19 +180,20 @@ def available() -> bool:
     return _kernels() is not None
 
 
-def applies(*tensors: Tensor, n: int) -> bool:
-    """Whether ``method="auto"`` should take the compiled path for these inputs: numba
-    installed, every tensor on the CPU in float32/64 and not requiring grad, n <= MAX_N."""
-    return (n <= MAX_N and available()
+def applies(*tensors: Tensor) -> bool:
+    """Whether ``method="auto"`` takes the compiled path for these inputs: numba installed,
+    every tensor on the CPU in float32/64 and not requiring grad.  (On a CPU the compiled
+    recursion was faster than the scans at every size measured, n = 2 to 101: 8-34x.)"""
+    return (available()
             and all(t.device.type == "cpu" and not t.requires_grad
                     and t.dtype in (torch.float32, torch.float64) for t in tensors))
 
 
-def chosen(method: str, *tensors: Tensor, n: int) -> bool:
+def chosen(method: str, *tensors: Tensor) -> bool:
     """Whether a solver's ``method`` ("compiled", "auto" or a scan method) takes the compiled
     path; "compiled" where it cannot run is a ValueError naming what is missing."""
     if method != "compiled":
-        return method == "auto" and applies(*tensors, n=n)
+        return method == "auto" and applies(*tensors)
     if not available():
         raise ValueError('method="compiled" needs numba: pip install "torch-ilqr[fast]"')
     bad = [tuple(t.shape) for t in tensors if t.device.type != "cpu" or t.requires_grad

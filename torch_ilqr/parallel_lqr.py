@@ -115,11 +115,11 @@ def solve_lq(A, Bu, d, Q, R, Qf, q, r, qN, method: str = "auto") -> ParallelLQSo
 
     ``method``: "scan" (the associative scans: O(log N) depth), "compiled" (the O(N) Riccati
     recursion as one compiled loop, ``compiled_lq``: CPU, numba, no grad) or "auto" (compiled
-    where ``compiled_lq.applies``: a CPU, numba installed, n <= compiled_lq.MAX_N)."""
+    where ``compiled_lq.applies``: CPU tensors without grad, numba installed)."""
     if method not in LQ_METHODS:
         raise ValueError(f"method must be one of {LQ_METHODS}, got {method!r}")
     Bn, N, n, m = Bu.shape
-    if compiled_lq.chosen(method, A, Bu, d, Q, R, Qf, q, r, qN, n=n):
+    if compiled_lq.chosen(method, A, Bu, d, Q, R, Qf, q, r, qN):
         out = compiled_lq.lq_solve(A, Bu, d, Q, R, Qf, q, r, qN)
         return ParallelLQSolution(*(t.to(A.device) for t in out))
     S, s = value_functions(A, Bu, d, Q, R, Qf, q, r, qN)

@@ -130,7 +130,7 @@ def affine_scan(M: Tensor, c: Tensor, z0: Tensor, method: str = "auto") -> Tenso
                          f"{tuple(M.shape)}, {tuple(c.shape)}, {tuple(z0.shape)}")
     if method not in AFFINE_METHODS:
         raise ValueError(f"method must be one of {AFFINE_METHODS}, got {method!r}")
-    if compiled_lq.chosen(method, M, c, z0, n=M.shape[-1]):
+    if compiled_lq.chosen(method, M, c, z0):
         return compiled_lq.linear_recursion(M, c, z0).to(M.device)
     (P,) = associative_scan(_compose_affine, (torch.cat([M, c.unsqueeze(-1)], dim=-1),), dim=1,
                             method="auto" if method == "scan" else method)

@@ -50,8 +50,8 @@ class TimeParallel:
     defect_tol: relative defect bound for convergence (None: max(1e-10, 100 eps)).
     lq_method: how the LQ subproblems and linear recursions are solved: "scan" (associative
       scans, O(log N) depth: for GPUs), "compiled" (the O(N) recursions as compiled loops,
-      ``torch_ilqr.compiled_lq``: CPU, needs numba) or "auto" (compiled on a CPU with numba
-      for n <= compiled_lq.MAX_N, else scans).  Same solutions to rounding.
+      ``torch_ilqr.compiled_lq``: CPU, needs numba) or "auto" (compiled for CPU tensors
+      when numba is installed, else scans).  Same solutions to rounding.
     """
 
     init: str = "constant"
