@@ -5,12 +5,18 @@ Cases (float64, ``ILQR(tol=1e-10, line_search=True)``, from zero controls unless
   pendulum_b1024  the same, batch 1024 (x0 + 0.01 N(0, I)), time per problem
   rom5            Burgers BT ROM r = 5 of the n = 101 model, N = 500, backward Euler, batch 1
   mpc_rom5        one MPC re-solve on that ROM, H = 50: from x_1 of the H = 50 plan, warm-started
-                  with the plan shifted by one step
+                  with the plan shifted by one step (the time-parallel modes also with its
+                  states, ``solve(..., X0=...)``, as ``ti.MPC`` does)
   fom101          the n = 101 Burgers model itself, N = 500, backward Euler, batch 1
-Each cell: one warm-up solve, then the median of ``--repeats`` timed solves (one only when a
-solve takes longer than ``--long-seconds``).  Run with OMP_NUM_THREADS=1 on a quiet machine:
+Modes: sequential, time-parallel (``TimeParallel()``: on a CPU with numba its LQ
+subproblems by the compiled Riccati recursion) and time-parallel-scan (``lq_method="scan"``,
+the associative scans).  Each cell: one warm-up solve, then the median of ``--repeats``
+timed solves (one only when a solve takes longer than ``--long-seconds``).  ``--lq`` prints
+instead the LQ subproblem alone, ``solve_lq`` compiled against scanned, over state sizes.
+Run with OMP_NUM_THREADS=1 on a quiet machine:
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py --lq
     python benchmarks/bench_latency.py --cases pendulum rom5 --device cuda
 """
 
@@ -25,9 +31,13 @@ import time
 import torch
 
 import torch_ilqr as ti
+from torch_ilqr.parallel_lqr import solve_lq
 
 CASES = ("pendulum", "pendulum_b1024", "rom5", "mpc_rom5", "fom101")
-MODES = {"sequential": False, "time-parallel": True}
+MODES = {"sequential": False, "time-parallel": ti.TimeParallel(),
+         "time-parallel-scan": ti.TimeParallel(lq_method="scan")}
+LQ_SIZES = ((1, 500, 2, 1), (1, 500, 5, 1), (1, 500, 16, 2), (1, 500, 32, 4), (1, 500, 101, 12),
+            (64, 100, 2, 1), (64, 100, 5, 1), (64, 100, 16, 2))
 
 
 @functools.cache
@@ -37,7 +47,9 @@ def _burgers(horizon: int):
 
 
 def case(name: str, device: str):
-    """(dynamics, cost, x0, U0, batch) of a case, on ``device``."""
+    """(dynamics, cost, x0, U0, batch, X0) of a case, on ``device``; X0 the warm start's
+    states (mpc_rom5) or None."""
+    X0 = None
     if name.startswith("pendulum"):
         p = ti.problems.pendulum()
         batch = 1024 if name.endswith("b1024") else 1
@@ -55,16 +67,18 @@ def case(name: str, device: str):
         plan = ti.ILQR(p.dynamics, p.cost, tol=1e-10, line_search=True).solve(
             p.x0, p.zero_controls())
         x0, U0, batch = plan.X[1], torch.cat([plan.U[1:], plan.U[-1:]]), 1
-    return (p.dynamics.to(device), p.cost.to(device), x0.to(device), U0.to(device), batch)
+        X0 = torch.cat([plan.X[1:], plan.X[-1:]]).to(device)
+    return (p.dynamics.to(device), p.cost.to(device), x0.to(device), U0.to(device), batch, X0)
 
 
-def measure(name: str, parallel: bool, repeats: int, long_seconds: float, device: str) -> dict:
-    dyn, cost, x0, U0, batch = case(name, device)
+def measure(name: str, parallel, repeats: int, long_seconds: float, device: str) -> dict:
+    dyn, cost, x0, U0, batch, X0 = case(name, device)
     solver = ti.ILQR(dyn, cost, tol=1e-10, line_search=True, time_parallel=parallel)
+    warm = {} if parallel is False or X0 is None else {"X0": X0}
 
     def run():
         t = time.perf_counter()
-        res = solver.solve(x0, U0)
+        res = solver.solve(x0, U0, **warm)
         if device.startswith("cuda"):
             torch.cuda.synchronize()
         return res, time.perf_counter() - t
@@ -81,6 +95,30 @@ def _fmt(t: float) -> str:
     return f"{t * 1e3:.3g} ms" if t < 1 else f"{t:.2f} s"
 
 
+def lq_table(repeats: int) -> None:
+    """The LQ subproblem with defects alone (random data), compiled against scanned."""
+    print("| members | N | n | m | compiled | scan | scan / compiled |")
+    print("|---|---|---|---|---|---|---|")
+    g = torch.Generator().manual_seed(0)
+    for Bn, N, n, m in LQ_SIZES:
+        Q, R = torch.eye(n), torch.eye(m)
+        args = (torch.randn(Bn, N, n, n, generator=g) / n ** 0.5, torch.randn(Bn, N, n, m,
+                generator=g), torch.randn(Bn, N, n, generator=g), Q, R, Q,
+                torch.randn(Bn, N, n, generator=g), torch.randn(Bn, N, m, generator=g),
+                torch.randn(Bn, n, generator=g))
+        times = {}
+        for method in ("compiled", "scan"):
+            solve_lq(*args, method=method)
+            runs = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                solve_lq(*args, method=method)
+                runs.append(time.perf_counter() - t)
+            times[method] = statistics.median(runs)
+        print(f"| {Bn} | {N} | {n} | {m} | {_fmt(times['compiled'])} | {_fmt(times['scan'])} | "
+              f"{times['scan'] / times['compiled']:.1f} |", flush=True)
+
+
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
@@ -88,11 +126,15 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--long-seconds", type=float, default=20.0)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--lq", action="store_true", help="the LQ subproblem alone, by size")
     args = ap.parse_args(argv)
     torch.set_default_dtype(torch.float64)
     load = " ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"{os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} "
           f"intra-op threads, device {args.device}; load average at the start {load}\n")
+    if args.lq:
+        lq_table(args.repeats)
+        return []
     print("| case | mode | iterations | cost | rel. gap to sequential | status | time per "
           "problem |")
     print("|---|---|---|---|---|---|---|")

@@ -102,6 +102,13 @@ class MPC:
         tail = U[:, -1:] if self.pad == "hold" else torch.zeros_like(U[:, -1:])
         return torch.cat([shifted, tail.expand(-1, h - shifted.shape[1], -1)], dim=1)
 
+    @staticmethod
+    def _shift_states(X: Tensor, M: int, h: int) -> Tensor:
+        """The plan's states X (B, h'+1, n) from step M on, cut or extended (holding the last
+        state) to h + 1: the time-parallel resolver's first state trajectory."""
+        shifted = X[:, M: M + h + 1]
+        return torch.cat([shifted, X[:, -1:].expand(-1, h + 1 - shifted.shape[1], -1)], dim=1)
+
     def run(self, plant: DiscreteDynamics, x0, U0, *, noise=None,
             cost: QuadraticCost | None = None) -> MPCResult:
         """Control ``plant`` from x0 (n,) or (B, n) for N = U0.shape[-2] steps.
@@ -116,12 +123,14 @@ class MPC:
         N = plan.shape[1]
         plan = plan[:, : self._window(0, N)]
         Xs, Us = [x.unsqueeze(1)], []
+        states = None  # the time-parallel resolver's warm-started state trajectory
         steps, times, iters, status, predicted = [], [], [], [], []
         for j in range(0, N, self.interval):
             z = self.observe(x)
             z = torch.where(torch.isfinite(z).all(-1, keepdim=True), z, torch.zeros_like(z))
             start = time.perf_counter()
-            res = (self.solver if j == 0 else self.resolver).solve(z, plan)
+            res = (self.solver.solve(z, plan) if j == 0
+                   else self.resolver.solve(z, plan, X0=states))
             M = min(self.interval, N - j)
             if self.feedback:
                 policy = AffinePolicy.from_trajectory(self.solver.dynamics, self.solver.cost,
@@ -141,6 +150,8 @@ class MPC:
             x = seg.X[:, -1]
             if j + M < N:
                 plan = self._shift(res.U, M, self._window(j + M, N))
+                if self.resolver.time_parallel is not None:
+                    states = self._shift_states(res.X, M, plan.shape[1])
         rollout = Rollout.of(torch.cat(Xs, dim=1), torch.cat(Us, dim=1), cost)
         return MPCResult(rollout, torch.tensor(steps),
                          torch.tensor(times, dtype=torch.float64), torch.stack(iters),

@@ -194,8 +194,14 @@ class ILQR(nn.Module):
         return batch.x0, batch.U0, batch.unbatched
 
     # -- the algorithm ---------------------------------------------------------------------
-    def solve(self, x0, U0, *, logger=None, progress: bool | None = None) -> ILQRResult:
+    def solve(self, x0, U0, *, X0=None, logger=None, progress: bool | None = None
+              ) -> ILQRResult:
         """Solve from x0 (n,) or (B, n) with initial controls U0 (N, m) or (B, N, m).
+
+        ``X0`` (N+1, n) or (B, N+1, n): the first state trajectory of the time-parallel mode
+        (multiple shooting: e.g. an MPC warm start's shifted states; X0[:, 0] is replaced by
+        x0), instead of its ``TimeParallel.init``; a ValueError in the sequential mode, whose
+        iterates are always rollouts.
 
         With ``memory_budget`` (bytes) a batch whose per-iteration storage (Jacobians, gains,
         trajectories: about ``bytes_per_member`` each) exceeds it is solved in chunks of
@@ -204,26 +210,45 @@ class ILQR(nn.Module):
         carry implicit gradients (``torch_ilqr.implicit``, docs/differentiable.md).
         """
         grad = implicit.needs_grad(self, x0)
-        result, unbatched = self._solve(x0, U0, logger, progress)
+        result, unbatched = self._solve(x0, U0, logger, progress, X0)
         if grad:
             result = implicit.attach(self, result, x0)
         return result.squeeze_batch() if unbatched else result
 
     @torch.no_grad()
-    def _solve(self, x0, U0, logger, progress) -> tuple[ILQRResult, bool]:
+    def _solve(self, x0, U0, logger, progress, X0=None) -> tuple[ILQRResult, bool]:
         start = time.perf_counter()
         x0, U, unbatched = self._batch_inputs(x0, U0)
+        X0 = self._initial_states(X0, x0, U)
         logger = self.logger if logger is None else logger
         progress = self.progress if progress is None else progress
         box = ControlBounds.resolve(self.bounds, U)
         chunk = self.chunk_size(U.shape[1], x0.element_size())
         if chunk < x0.shape[0]:
-            result = self._solve_in_chunks(x0, U, chunk, logger, progress, box)
+            result = self._solve_in_chunks(x0, U, chunk, logger, progress, box, X0)
         else:
             result = self._solve_batch(x0, U, self.dynamics, self.cost.like(x0), logger,
-                                       progress, box)
+                                       progress, box, X0)
         result = dataclasses.replace(result, wall_time=time.perf_counter() - start)
         return result, unbatched
+
+    def _initial_states(self, X0, x0: Tensor, U: Tensor) -> Tensor | None:
+        """X0 as (B, N+1, n) with X0[:, 0] = x0, checked; None stays None."""
+        if X0 is None:
+            return None
+        if self.time_parallel is None:
+            raise ValueError("X0 (a first state trajectory) needs time_parallel=True: the "
+                             "sequential solver's iterates are rollouts of U0")
+        B, N, n = x0.shape[0], U.shape[1], x0.shape[1]
+        X0 = torch.as_tensor(X0, dtype=x0.dtype, device=x0.device)
+        if X0.shape not in ((N + 1, n), (B, N + 1, n)):
+            raise ValueError(f"X0 must have shape (N+1, n) = ({N + 1}, {n}) or (B, N+1, n) = "
+                             f"({B}, {N + 1}, {n}), got {tuple(X0.shape)}")
+        if not bool(torch.isfinite(X0).all()):
+            raise ValueError("X0 must be finite")
+        X0 = X0.expand(B, N + 1, n).clone()
+        X0[:, 0] = x0
+        return X0
 
     def bytes_per_member(self, horizon: int, itemsize: int = 8) -> int:
         """Storage one member needs per iteration: Jacobians, their augmented copy, gains."""
@@ -238,13 +263,15 @@ class ILQR(nn.Module):
             return 2**62
         return max(1, int(self.memory_budget // self.bytes_per_member(horizon, itemsize)))
 
-    def _solve_in_chunks(self, x0, U, chunk, logger, progress, box=None) -> ILQRResult:
+    def _solve_in_chunks(self, x0, U, chunk, logger, progress, box=None, X0=None
+                         ) -> ILQRResult:
         parts = []
         for lo in range(0, x0.shape[0], chunk):
             idx = torch.arange(lo, min(lo + chunk, x0.shape[0]), device=x0.device)
             dyn, cost = self.dynamics.select(idx), self.cost.like(x0).select(idx)
             parts.append(self._solve_batch(x0[idx], U[idx], dyn, cost, logger, progress,
-                                           None if box is None else box.select(idx)))
+                                           None if box is None else box.select(idx),
+                                           None if X0 is None else X0[idx]))
         rows = max(p.cost_history.shape[0] for p in parts)
         history = torch.cat([torch.cat([p.cost_history, p.cost_history[-1:].expand(
             rows - p.cost_history.shape[0], -1)]) for p in parts], dim=1)
@@ -253,10 +280,11 @@ class ILQR(nn.Module):
                   if f.name not in ("cost_history", "wall_time")}
         return ILQRResult(**merged, cost_history=history)
 
-    def _solve_batch(self, x0, U, dyn, cost, logger, progress, box=None) -> ILQRResult:
+    def _solve_batch(self, x0, U, dyn, cost, logger, progress, box=None, X0=None
+                     ) -> ILQRResult:
         if self.time_parallel is not None:
             return _tp.solve_batch(self, self.time_parallel, x0, U, dyn, cost, logger, progress,
-                                   box)
+                                   box, X0)
         start = time.perf_counter()
         Bt = x0.shape[0]
         X = dyn.rollout(x0, U)

@@ -121,15 +121,18 @@ def _merit_terms(cost, X, U, F):
 
 
 def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logger, progress,
-                box=None) -> ILQRResult:
+                box=None, X0: Tensor | None = None) -> ILQRResult:
     """The time-parallel iterations for one batch; ``ilqr`` supplies tol, max_iter, line
     search and regularization settings (see ``torch_ilqr.solver.ILQR``).  ``box``: the
-    members' ``ControlBounds`` (active-set LQ steps, ``torch_ilqr.parallel_box``) or None."""
+    members' ``ControlBounds`` (active-set LQ steps, ``torch_ilqr.parallel_box``) or None.
+    ``X0`` (B, N+1, n): the first state trajectory (with X0[:, 0] = x0) instead of opts.init."""
     start = time.perf_counter()
     Bt, N, m = U.shape
     n = x0.shape[-1]
     prob = _Problem(dyn, cost, box)
-    if opts.init == "rollout":
+    if X0 is not None:
+        X = X0
+    elif opts.init == "rollout":
         X = dyn.rollout(x0, U)
     else:
         X = x0.unsqueeze(1).expand(Bt, N + 1, n).clone()
