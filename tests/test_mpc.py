@@ -121,3 +121,17 @@ def test_mpc_run_rejects_bad_shapes():
         mpc.run(dyn, torch.zeros(3), torch.zeros(4, 1))
     with pytest.raises(ValueError, match=r"noise must have shape \(4, 1\)"):
         mpc.run(dyn, x0, torch.zeros(4, 1), noise=torch.zeros(3, 1))
+
+
+def test_time_parallel_resolves_warm_start_the_shifted_states():
+    """A time-parallel resolver gets the plan's shifted states (solve(..., X0=)): on its own
+    model the shifted plan is feasible and optimal, so every re-solve takes one iteration (from
+    X_k = x0 it would take several) and the closed loop equals the sequential resolver's."""
+    fom, rom, res = tiny_burgers_solution()
+    seq = MPC(ti.ILQR(rom.dynamics, rom.cost, tol=1e-9), 8).run(
+        rom.dynamics, rom.x0, rom.zero_controls(), cost=rom.cost)
+    par = MPC(ti.ILQR(rom.dynamics, rom.cost, tol=1e-9, time_parallel=True), 8).run(
+        rom.dynamics, rom.x0, rom.zero_controls(), cost=rom.cost)
+    assert par.iterations[1:].flatten().tolist() == [1, 1, 1, 1]
+    torch.testing.assert_close(par.cost, seq.cost, rtol=1e-8, atol=0)
+    torch.testing.assert_close(par.rollout.U, seq.rollout.U, rtol=0, atol=1e-6)

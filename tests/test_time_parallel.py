@@ -256,3 +256,34 @@ def test_burgers_n101_and_its_rom_reach_the_sequential_optimum():
         seq, par = _both((p.dynamics, p.cost), p.x0, p.zero_controls(), line_search=True)
         _assert_same_optimum(seq, par)
     assert math.isfinite(float(par.cost))
+
+
+# -- a warm-started state trajectory (solve(..., X0=)) ------------------------------------
+def test_x0_trajectory_warm_start_reaches_the_same_optimum_in_fewer_iterations():
+    dyn, cost, x0, U0 = pendulum_problem()
+    seq = ti.ILQR(dyn, cost, tol=1e-10, line_search=True).solve(x0, U0)
+    par = ti.ILQR(dyn, cost, tol=1e-10, line_search=True, time_parallel=True)
+    cold = par.solve(x0, U0)
+    X0 = seq.X.clone()
+    X0[0] = 123.0  # replaced by x0
+    warm = par.solve(x0, seq.U, X0=X0)
+    assert bool(warm.converged) and int(warm.iterations) <= 1 < int(cold.iterations)
+    torch.testing.assert_close(warm.cost, seq.cost, rtol=1e-9, atol=0)
+    torch.testing.assert_close(warm.X[0], x0, rtol=0, atol=0)
+    args = (x0.expand(3, 2), U0.expand(3, -1, -1))
+    batched = par.solve(*args, X0=seq.X.expand(3, -1, -1))
+    torch.testing.assert_close(batched.cost, seq.cost.expand(3), rtol=1e-8, atol=0)
+    chunked = ti.ILQR(dyn, cost, tol=1e-10, line_search=True, time_parallel=True,
+                      memory_budget=1).solve(*args, X0=seq.X.expand(3, -1, -1))
+    assert torch.equal(chunked.cost, batched.cost)  # one member per chunk, X0's rows with it
+
+
+def test_x0_trajectory_is_checked():
+    dyn, cost, x0, U0 = pendulum_problem()
+    par = ti.ILQR(dyn, cost, time_parallel=True)
+    with pytest.raises(ValueError, match=r"X0 must have shape \(N\+1, n\) = \(101, 2\)"):
+        par.solve(x0, U0, X0=torch.zeros(100, 2))
+    with pytest.raises(ValueError, match="X0 must be finite"):
+        par.solve(x0, U0, X0=torch.full((101, 2), float("nan")))
+    with pytest.raises(ValueError, match="X0 .* needs time_parallel=True"):
+        ti.ILQR(dyn, cost).solve(x0, U0, X0=torch.zeros(101, 2))
