@@ -33,10 +33,11 @@ def _kernels(jit):
     @jit
     def lq_sweep(A, Bu, d, Q, R, Qf, q, r, qN, S, s, G, dX, dU, ok):  # pragma: no cover
         Bn, N, n, m = Bu.shape
-        blas = n >= BLAS_MIN_N  # the two n³ products by BLAS (np.dot), else as loops
+        blas = n >= BLAS_MIN_N  # the n³ and n²m products by BLAS (np.dot), else as loops
         SA, P = np.empty((n, n), A.dtype), np.empty((n, n), A.dtype)
         SB, w = np.empty((n, m), A.dtype), np.empty(n, A.dtype)
         H = np.empty((m, 1 + n), A.dtype)  # [Q_u | Q_ux]
+        Hx, K = np.empty((m, n), A.dtype), np.empty((m, n), A.dtype)  # contiguous, for BLAS
         L = np.empty((m, m), A.dtype)      # Cholesky factor of Q_uu
         for b in range(Bn):
             bq, bf, br = min(b, Q.shape[0] - 1), min(b, Qf.shape[0] - 1), min(b, R.shape[0] - 1)
@@ -48,31 +49,37 @@ def _kernels(jit):
                 St, At, Bt = S[b, t + 1], A[b, t], Bu[b, t]
                 if blas:
                     np.dot(St, At, SA)
+                    np.dot(St, Bt, SB)
                 # (the inner loops run along contiguous rows: they vectorize)
                 for i in range(n):
                     acc = s[b, t + 1, i]
                     for l in range(n):
                         acc += St[i, l] * d[b, t, l]
                     w[i] = acc  # s + S d
-                    if not blas:
-                        SA[i] = 0.0
+                    if blas:
+                        continue
+                    SA[i] = 0.0
                     SB[i] = 0.0
                     for l in range(n):
                         sil = St[i, l]
-                        if not blas:
-                            for j in range(n):
-                                SA[i, j] += sil * At[l, j]
+                        for j in range(n):
+                            SA[i, j] += sil * At[l, j]
                         for c in range(m):
                             SB[i, c] += sil * Bt[l, c]
                 H[:, 0] = r[b, t]  # [Q_u | Q_ux] = [r + Bᵀw | BᵀSA]
-                H[:, 1:] = 0.0
+                if blas:
+                    np.dot(Bt.T, SA, Hx)
+                    H[:, 1:] = Hx
+                else:
+                    H[:, 1:] = 0.0
                 for i in range(n):
                     wi = w[i]
                     for a in range(m):
                         bia = Bt[i, a]
                         H[a, 0] += bia * wi
-                        for j in range(n):
-                            H[a, 1 + j] += bia * SA[i, j]
+                        if not blas:
+                            for j in range(n):
+                                H[a, 1 + j] += bia * SA[i, j]
                 Rt = R[br, t if per_step else 0]
                 for a in range(m):  # Q_uu = R + BᵀSB, factored row by row (lower triangle)
                     for c in range(a + 1):
@@ -120,12 +127,16 @@ def _kernels(jit):
                         if not blas:
                             for j in range(n):
                                 P[i, j] += ali * SA[l, j]
+                if blas:
+                    K[:] = Gt[:, 1:]
+                    P += np.dot(Hx.T, K)
                 for a in range(m):
                     for i in range(n):
                         hai = H[a, 1 + i]
                         st[i] += hai * Gt[a, 0]
-                        for j in range(n):
-                            P[i, j] += hai * Gt[a, 1 + j]
+                        if not blas:
+                            for j in range(n):
+                                P[i, j] += hai * Gt[a, 1 + j]
                 Sn = S[b, t]
                 for i in range(n):
                     for j in range(i + 1):

@@ -260,7 +260,9 @@ class _Iteration:
         Bn = X.shape[0]
         a = torch.tensor(alphas, dtype=X.dtype, device=X.device)
         na = a.numel()
-        if prob.box is None:
+        if prob.box is None and alphas == (1.0,):  # the full step: two adds
+            Xc, Uc = X + dX, U + dU
+        elif prob.box is None:
             Xc = (X.unsqueeze(0) + a[:, None, None, None] * dX.unsqueeze(0)).flatten(0, 1)
             Uc = (U.unsqueeze(0) + a[:, None, None, None] * dU.unsqueeze(0)).flatten(0, 1)
         else:
