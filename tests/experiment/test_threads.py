@@ -19,6 +19,21 @@ def test_apply_threads_sets_or_keeps_the_count():
         torch.set_num_threads(before)
 
 
+def test_apply_threads_limits_numpy_and_scipy_blas_too():
+    import scipy.linalg  # noqa: F401 - loads SciPy's own OpenBLAS (the compiled kernels' BLAS)
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    before, torch_before = threadpool_info(), torch.get_num_threads()
+    try:
+        threadpool_limits(limits=2)  # as without OMP_NUM_THREADS on 2 cores
+        apply_threads(1)
+        blas = [i for i in threadpool_info() if i["user_api"] == "blas"]
+        assert blas and all(i["num_threads"] == 1 for i in blas)
+    finally:
+        torch.set_num_threads(torch_before)
+        threadpool_limits(limits=max(i["num_threads"] for i in before))
+
+
 def test_jobs_default_to_one_thread_and_the_solver_group_has_time_parallel():
     cfg = compose_app("pendulum")
     assert cfg.threads == DEFAULT_THREADS == 1
