@@ -67,7 +67,7 @@ def case(name: str, device: str):
         plan = ti.ILQR(p.dynamics, p.cost, tol=1e-10, line_search=True).solve(
             p.x0, p.zero_controls())
         x0, U0, batch = plan.X[1], torch.cat([plan.U[1:], plan.U[-1:]]), 1
-        X0 = torch.cat([plan.X[1:], plan.X[-1:]]).to(device)
+        X0 = torch.cat([plan.X[1:], p.dynamics.step(plan.X[-1], plan.U[-1])[None]]).to(device)
     return (p.dynamics.to(device), p.cost.to(device), x0.to(device), U0.to(device), batch, X0)
 
 

@@ -102,12 +102,14 @@ class MPC:
         tail = U[:, -1:] if self.pad == "hold" else torch.zeros_like(U[:, -1:])
         return torch.cat([shifted, tail.expand(-1, h - shifted.shape[1], -1)], dim=1)
 
-    @staticmethod
-    def _shift_states(X: Tensor, M: int, h: int) -> Tensor:
-        """The plan's states X (B, h'+1, n) from step M on, cut or extended (holding the last
-        state) to h + 1: the time-parallel resolver's first state trajectory."""
-        shifted = X[:, M: M + h + 1]
-        return torch.cat([shifted, X[:, -1:].expand(-1, h + 1 - shifted.shape[1], -1)], dim=1)
+    def _shift_states(self, X: Tensor, M: int, plan: Tensor) -> Tensor:
+        """The plan's states X (B, h'+1, n) from step M on, extended to the shifted plan's
+        h + 1 steps by simulating its padded controls (plan (B, h, m)): the time-parallel
+        resolver's first state trajectory, without defects when nothing disturbed the plant."""
+        states = list(X[:, M: M + plan.shape[1] + 1].unbind(1))
+        while len(states) < plan.shape[1] + 1:
+            states.append(self.resolver.dynamics.step(states[-1], plan[:, len(states) - 1]))
+        return torch.stack(states, dim=1)
 
     def run(self, plant: DiscreteDynamics, x0, U0, *, noise=None,
             cost: QuadraticCost | None = None) -> MPCResult:
@@ -151,7 +153,7 @@ class MPC:
             if j + M < N:
                 plan = self._shift(res.U, M, self._window(j + M, N))
                 if self.resolver.time_parallel is not None:
-                    states = self._shift_states(res.X, M, plan.shape[1])
+                    states = self._shift_states(res.X, M, plan)
         rollout = Rollout.of(torch.cat(Xs, dim=1), torch.cat(Us, dim=1), cost)
         return MPCResult(rollout, torch.tensor(steps),
                          torch.tensor(times, dtype=torch.float64), torch.stack(iters),
