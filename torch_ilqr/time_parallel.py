@@ -194,7 +194,7 @@ class _Iteration:
                                      prob.box.lower, prob.box.upper, method=self.method)
         dX, dU = lq.dX, lq.dU
         # model of J (full scale) along the step: slope g = ∇J·δ, curvature h = δᵀ∇²J δ
-        g = 2.0 * ((qx * dX[:, :N]).flatten(1).sum(-1) + (ru * dU).flatten(1).sum(-1)
+        g = 2.0 * ((qx * dX[:, :N]).sum((1, 2)) + (ru * dU).sum((1, 2))
                    + (qN * dX[:, N]).sum(-1))
         h = 2.0 * (_quad(dX[:, :N], Q) + _quad(dU, R) + _quad(dX[:, N], Qf))
         need = (g + 0.5 * h) / (0.5 * dsum)  # σ making Dφ <= −½ σ Σ‖d‖₁ − ½ h
@@ -298,4 +298,4 @@ def _rows_mask(mask: Tensor, like: Tensor) -> Tensor:
 def _quad(V: Tensor, M: Tensor) -> Tensor:
     """Σ over all but the member dim of vᵀ M v. V (B, ..., n), M (n, n) or (B, n, n)."""
     W = V.reshape(V.shape[0], -1, V.shape[-1])
-    return (W * (W @ M)).flatten(1).sum(-1)
+    return (W * (W @ M)).sum((1, 2))
