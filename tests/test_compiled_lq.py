@@ -13,7 +13,7 @@ from torch_ilqr.parallel_lqr import solve_lq
 from torch_ilqr.time_parallel import TimeParallel
 
 pytestmark = pytest.mark.skipif(not compiled_lq.available(), reason="numba is not installed")
-FIELDS = ("S", "s", "G", "dX", "dU")
+FIELDS = ("S", "s", "G", "dX", "dU", "model")
 
 
 def _problem(Bn, N, n, m, weights, seed=0, dtype=torch.float64):
@@ -49,6 +49,24 @@ def test_compiled_lq_equals_the_scan(Bn, N, n, m, weights):
     assert comp.ok.all() and scan.ok.all()
     S = comp.S
     assert torch.equal(S, S.mT)  # symmetric by construction
+
+
+@pytest.mark.parametrize("method", ["scan", "compiled"])
+def test_step_model_with_its_own_control_weight(method):
+    """slope, curvature (with R_model, not the LQ's R) and the costates' size, by hand."""
+    p = _problem(2, 12, 3, 2, "member", seed=7)
+    Rm = 0.5 * p["R"]
+    sol = solve_lq(**p, method=method, R_model=Rm)
+    dX, dU, N = sol.dX, sol.dU, 12
+    for b in range(2):
+        slope = sum(p["q"][b, k] @ dX[b, k] + p["r"][b, k] @ dU[b, k] for k in range(N))
+        slope = slope + p["qN"][b] @ dX[b, N]
+        curv = sum(dX[b, k] @ p["Q"][b] @ dX[b, k] + dU[b, k] @ Rm[b] @ dU[b, k]
+                   for k in range(N)) + dX[b, N] @ p["Qf"] @ dX[b, N]
+        lam = max(float((sol.s[b, k] + sol.S[b, k] @ dX[b, k]).abs().max())
+                  for k in range(1, N + 1))
+        torch.testing.assert_close(sol.model[b], torch.stack([slope, curv, torch.tensor(lam)]),
+                                   rtol=1e-11, atol=1e-12)
 
 
 def test_compiled_lq_float32_and_auto_choice():

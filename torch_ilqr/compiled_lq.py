@@ -31,7 +31,7 @@ BLAS_MIN_N = 12
 def _kernels(jit):
 
     @jit
-    def lq_sweep(A, Bu, d, Q, R, Qf, q, r, qN, S, s, G, dX, dU, ok):  # pragma: no cover
+    def lq_sweep(A, Bu, d, Q, R, Qf, q, r, qN, Rm, S, s, G, dX, dU, ok, model):  # pragma: no cover
         Bn, N, n, m = Bu.shape
         blas = n >= BLAS_MIN_N  # the n³ and n²m products by BLAS (np.dot), else as loops
         SA, P = np.empty((n, n), A.dtype), np.empty((n, n), A.dtype)
@@ -150,23 +150,47 @@ def _kernels(jit):
                 G[b] = fill
                 dX[b] = fill
                 dU[b] = fill
+                model[b] = fill
                 ok[b] = False
                 continue
+            # the forward sweep, and the step's model (``parallel_lqr.step_model``)
             dX[b, 0] = 0.0
+            slope, curvature, costate = 0.0, 0.0, 0.0
+            brm, per_step_m = min(b, Rm.shape[0] - 1), Rm.shape[1] > 1
             for t in range(N):
-                Gt, xt, xn = G[b, t], dX[b, t], dX[b, t + 1]
+                Gt, xt, xn, ut = G[b, t], dX[b, t], dX[b, t + 1], dU[b, t]
+                Rt = Rm[brm, t if per_step_m else 0]
                 for a in range(m):
                     acc = Gt[a, 0]
                     for i in range(n):
                         acc += Gt[a, 1 + i] * xt[i]
-                    dU[b, t, a] = acc
+                    ut[a] = acc
+                    slope += r[b, t, a] * acc
+                for a in range(m):
+                    for c in range(m):
+                        curvature += ut[a] * Rt[a, c] * ut[c]
                 for i in range(n):
                     acc = d[b, t, i]
                     for j in range(n):
                         acc += A[b, t, i, j] * xt[j]
                     for a in range(m):
-                        acc += Bu[b, t, i, a] * dU[b, t, a]
+                        acc += Bu[b, t, i, a] * ut[a]
                     xn[i] = acc
+                    slope += q[b, t, i] * xt[i]
+                    for j in range(n):
+                        curvature += xt[i] * Q[bq, i, j] * xt[j]
+                Sn, sn = S[b, t + 1], s[b, t + 1]
+                for i in range(n):
+                    acc = sn[i]
+                    for j in range(n):
+                        acc += Sn[i, j] * xn[j]
+                    costate = max(costate, abs(acc))
+            xN = dX[b, N]
+            for i in range(n):
+                slope += qN[b, i] * xN[i]
+                for j in range(n):
+                    curvature += xN[i] * Qf[bf, i, j] * xN[j]
+            model[b, 0], model[b, 1], model[b, 2] = slope, curvature, costate
             ok[b] = np.isfinite(G[b]).all() and np.isfinite(dX[b]).all() and \
                 np.isfinite(dU[b]).all()
 
@@ -219,24 +243,31 @@ def _array(t: Tensor, dtype) -> np.ndarray:
     return np.ascontiguousarray(t.detach().numpy(), dtype=dtype)
 
 
-def lq_solve(A, Bu, d, Q, R, Qf, q, r, qN):
+def _per_step(R: Tensor) -> Tensor:
+    """(m, m), (B, m, m) or (B, N, m, m) as a 4-dim (B or 1, N or 1, m, m) view."""
+    return R if R.ndim == 4 else (R if R.ndim == 3 else R.unsqueeze(0)).unsqueeze(1)
+
+
+def lq_solve(A, Bu, d, Q, R, Qf, q, r, qN, R_model=None):
     """The LQ problem by one compiled Riccati recursion per member.  Returns S (B, N+1, n, n),
     s (B, N+1, n), G = [k | K] (B, N, m, 1+n), dX (B, N+1, n), dU (B, N, m), ok (B,) bool:
     every Q_uu positive definite (else that member's outputs are 0, NaN if R was not finite)
-    and everything finite."""
+    and everything finite, and the step model (B, 3) of ``parallel_lqr.step_model`` with
+    ``R_model`` (default R) as the control weight."""
     Bn, N, n, m = Bu.shape
     dt = np.float64 if A.dtype == torch.float64 else np.float32
-    Rm = R if R.ndim == 4 else (R if R.ndim == 3 else R.unsqueeze(0)).unsqueeze(1)
     Qm, Qfm = (M if M.ndim == 3 else M.unsqueeze(0) for M in (Q, Qf))
-    arrays = [_array(t, dt) for t in (A, Bu, d, Qm, Rm, Qfm, q, r, qN)]
+    arrays = [_array(t, dt) for t in (A, Bu, d, Qm, _per_step(R), Qfm, q, r, qN,
+                                      _per_step(R if R_model is None else R_model))]
     S = np.empty((Bn, N + 1, n, n), dt)
     s = np.empty((Bn, N + 1, n), dt)
     G = np.empty((Bn, N, m, 1 + n), dt)
     dX = np.empty((Bn, N + 1, n), dt)
     dU = np.empty((Bn, N, m), dt)
     ok = np.empty(Bn, np.bool_)
-    _kernels()[0](*arrays, S, s, G, dX, dU, ok)
-    return tuple(torch.from_numpy(a) for a in (S, s, G, dX, dU, ok))
+    model = np.empty((Bn, 3), dt)
+    _kernels()[0](*arrays, S, s, G, dX, dU, ok, model)
+    return tuple(torch.from_numpy(a) for a in (S, s, G, dX, dU, ok, model))
 
 
 def linear_recursion(M: Tensor, c: Tensor, z0: Tensor) -> Tensor:

@@ -55,17 +55,19 @@ def _pick(idx: Tensor, M: Tensor, per_member_ndim: int) -> Tensor:
 
 
 def solve_bounded_lq(A, Bu, d, Q, R, Qf, qx, ru, qN, U, lower, upper,
-                     max_passes: int = MAX_PASSES, method: str = "auto"
+                     max_passes: int = MAX_PASSES, method: str = "auto", R_model=None
                      ) -> tuple[ParallelLQSolution, Tensor]:
     """The active-set LQ step above: (solution with δU = 0 on the clamped controls, clamped
     (B, N, m) bool).  Q, Qf (n, n) or (B, n, n); R (B, m, m) the (regularized) control weight.
-    No control on a bound: exactly ``solve_lq``.  ``method`` as in ``solve_lq``."""
+    No control on a bound: exactly ``solve_lq``.  ``method``, ``R_model`` as in
+    ``solve_lq``."""
     at_lo, at_hi = U <= lower, U >= upper
     if not bool((at_lo | at_hi).any()):
-        return solve_lq(A, Bu, d, Q, R, Qf, qx, ru, qN, method), torch.zeros_like(at_lo)
+        return (solve_lq(A, Bu, d, Q, R, Qf, qx, ru, qN, method, R_model),
+                torch.zeros_like(at_lo))
     nu = control_gradient(A, Bu, qx, ru, qN, method)
     clamped = (at_lo & (nu > 0)) | (at_hi & (nu < 0))
-    lq = _solve(A, Bu, d, Q, R, Qf, qx, ru, qN, ~clamped, method)
+    lq = _solve(A, Bu, d, Q, R, Qf, qx, ru, qN, ~clamped, method, R_model)
     for _ in range(max_passes):
         leave = ~clamped & ((at_lo & (lq.dU < 0)) | (at_hi & (lq.dU > 0)))
         rows = leave.flatten(1).any(-1).nonzero().squeeze(1)
@@ -75,14 +77,15 @@ def solve_bounded_lq(A, Bu, d, Q, R, Qf, qx, ru, qN, U, lower, upper,
         sub = _solve(*(t.index_select(0, rows) for t in (A, Bu, d)), _pick(rows, Q, 3),
                      R.index_select(0, rows), _pick(rows, Qf, 3),
                      *(t.index_select(0, rows) for t in (qx, ru, qN)),
-                     ~clamped.index_select(0, rows), method)
+                     ~clamped.index_select(0, rows), method,
+                     None if R_model is None else _pick(rows, R_model, 3))
         lq = _merge(lq, rows, sub)
     return lq, clamped
 
 
-def _solve(A, Bu, d, Q, R, Qf, qx, ru, qN, free, method) -> ParallelLQSolution:
+def _solve(A, Bu, d, Q, R, Qf, qx, ru, qN, free, method, R_model) -> ParallelLQSolution:
     Bf, Rf, rf = restrict(Bu, R, ru, free)
-    return solve_lq(A, Bf, d, Q, Rf, Qf, qx, rf, qN, method)
+    return solve_lq(A, Bf, d, Q, Rf, Qf, qx, rf, qN, method, R_model)
 
 
 def _merge(whole: ParallelLQSolution, rows: Tensor, part: ParallelLQSolution

@@ -33,6 +33,7 @@ class ParallelLQSolution:
     dX: Tensor  # (B, N+1, n) optimal δx (δx_0 = 0)
     dU: Tensor  # (B, N, m)   optimal δu
     ok: Tensor  # (B,) bool, every R + BᵀS_{k+1}B positive definite and all finite
+    model: Tensor  # (B, 3) the step's model, ``step_model``
 
 
 def _combine(first, then):
@@ -110,8 +111,29 @@ def value_functions(A, Bu, d, Q, R, Qf, q, r, qN) -> tuple[Tensor, Tensor]:
 LQ_METHODS = ("auto", "scan", "compiled")
 
 
-def solve_lq(A, Bu, d, Q, R, Qf, q, r, qN, method: str = "auto") -> ParallelLQSolution:
-    """The LQ problem above: value functions, gains and the optimal (δX, δU).
+def _quad(V: Tensor, M: Tensor) -> Tensor:
+    """Σ over all but the member dim of vᵀ M v. V (B, ..., n), M (n, n) or (B, n, n)."""
+    W = V.reshape(V.shape[0], -1, V.shape[-1])
+    return (W * (W @ M)).sum((1, 2))
+
+
+def step_model(S, s, dX, dU, Q, R, Qf, q, r, qN) -> Tensor:
+    """(B, 3): the slope Σ_k q_kᵀδx_k + r_kᵀδu_k + q_Nᵀδx_N, the curvature Σ_k δx_kᵀQδx_k +
+    δu_kᵀRδu_k + δx_NᵀQ_fδx_N (both of the half cost, along the step) and max_{k>=1}
+    |s_k + S_k δx_k| (the costates' size), which the time-parallel merit function needs.
+    R (m, m), (B, m, m) or per step (B, N, m, m)."""
+    N = dU.shape[1]
+    slope = (q * dX[:, :N]).sum((1, 2)) + (r * dU).sum((1, 2)) + (qN * dX[:, N]).sum(-1)
+    control = (dU * _mv(R, dU)).sum((1, 2)) if R.ndim == 4 else _quad(dU, R)
+    curvature = _quad(dX[:, :N], Q) + control + _quad(dX[:, N], Qf)
+    costate = (s[:, 1:] + _mv(S[:, 1:], dX[:, 1:])).abs().flatten(1).amax(-1)
+    return torch.stack([slope, curvature, costate], dim=-1)
+
+
+def solve_lq(A, Bu, d, Q, R, Qf, q, r, qN, method: str = "auto", R_model=None
+             ) -> ParallelLQSolution:
+    """The LQ problem above: value functions, gains, the optimal (δX, δU) and their
+    ``step_model`` with control weight ``R_model`` ((m, m) or (B, m, m); default R).
 
     ``method``: "scan" (the associative scans: O(log N) depth), "compiled" (the O(N) Riccati
     recursion as one compiled loop, ``compiled_lq``: CPU, numba, no grad) or "auto" (compiled
@@ -120,7 +142,7 @@ def solve_lq(A, Bu, d, Q, R, Qf, q, r, qN, method: str = "auto") -> ParallelLQSo
         raise ValueError(f"method must be one of {LQ_METHODS}, got {method!r}")
     Bn, N, n, m = Bu.shape
     if compiled_lq.chosen(method, A, Bu, d, Q, R, Qf, q, r, qN):
-        out = compiled_lq.lq_solve(A, Bu, d, Q, R, Qf, q, r, qN)
+        out = compiled_lq.lq_solve(A, Bu, d, Q, R, Qf, q, r, qN, R_model)
         return ParallelLQSolution(*(t.to(A.device) for t in out))
     S, s = value_functions(A, Bu, d, Q, R, Qf, q, r, qN)
     S1, s1 = S[:, 1:], s[:, 1:]
@@ -134,4 +156,5 @@ def solve_lq(A, Bu, d, Q, R, Qf, q, r, qN, method: str = "auto") -> ParallelLQSo
     dX = affine_scan(A + Bu @ K, _mv(Bu, G[..., 0]) + d, A.new_zeros(Bn, n), method="scan")
     dU = G[..., 0] + _mv(K, dX[:, :N])
     finite = torch.isfinite(G).flatten(1).all(-1) & torch.isfinite(dX).flatten(1).all(-1)
-    return ParallelLQSolution(S, s, G, dX, dU, pd.all(-1) & finite)
+    model = step_model(S, s, dX, dU, Q, R if R_model is None else R_model, Qf, q, r, qN)
+    return ParallelLQSolution(S, s, G, dX, dU, pd.all(-1) & finite, model)

@@ -86,10 +86,6 @@ def _rows(idx: Tensor, *tensors: Tensor) -> tuple[Tensor, ...]:
     return tuple(t.index_select(0, idx) for t in tensors)
 
 
-def _mv(M: Tensor, v: Tensor) -> Tensor:
-    return (M @ v.unsqueeze(-1)).squeeze(-1)
-
-
 class _Problem:
     """Dynamics, cost and control bounds (a ``ControlBounds`` or None) of the active members,
     evaluated over all steps at once."""
@@ -188,20 +184,18 @@ class _Iteration:
         Q, Qf, R = to_dense(cost.Q), to_dense(cost.Qf), cost.R
         Rreg = levenberg_marquardt_shift(R, mu)  # R + μ (tr R / m) I, (B, m, m)
         if prob.box is None:
-            lq = solve_lq(A, Bu, _defects(F, X), Q, Rreg, Qf, qx, ru, qN, self.method)
+            lq = solve_lq(A, Bu, _defects(F, X), Q, Rreg, Qf, qx, ru, qN, self.method, R)
         else:  # clamped controls get δu = 0 (and zero gains)
             lq, _ = solve_bounded_lq(A, Bu, _defects(F, X), Q, Rreg, Qf, qx, ru, qN, U,
-                                     prob.box.lower, prob.box.upper, method=self.method)
+                                     prob.box.lower, prob.box.upper, method=self.method,
+                                     R_model=R)
         dX, dU = lq.dX, lq.dU
         # model of J (full scale) along the step: slope g = ∇J·δ, curvature h = δᵀ∇²J δ
-        g = 2.0 * ((qx * dX[:, :N]).sum((1, 2)) + (ru * dU).sum((1, 2))
-                   + (qN * dX[:, N]).sum(-1))
-        h = 2.0 * (_quad(dX[:, :N], Q) + _quad(dU, R) + _quad(dX[:, N], Qf))
+        g, h, costate = (2.0 * lq.model).unbind(-1)
         need = (g + 0.5 * h) / (0.5 * dsum)  # σ making Dφ <= −½ σ Σ‖d‖₁ − ½ h
         sigma = torch.where((dsum > 0.0) & (sigma < need), 1.1 * need, sigma)
         # an exact penalty needs σ > ‖λ‖∞, λ_k = 2 (s_k + S_k δx_k) the LQ costates of J
-        lam = 2.0 * (lq.s[:, 1:] + _mv(lq.S[:, 1:], dX[:, 1:]))
-        sigma = torch.maximum(sigma, 1.1 * lam.abs().flatten(1).amax(-1))
+        sigma = torch.maximum(sigma, 1.1 * costate)
         slope = g - sigma * dsum
         phi = J + sigma * dsum
         scale = 1.0 + X.abs().flatten(1).amax(-1)
@@ -293,9 +287,3 @@ def _mark(status: Tensor, mask: Tensor, value: Status) -> Tensor:
 
 def _rows_mask(mask: Tensor, like: Tensor) -> Tensor:
     return mask.reshape(-1, *([1] * (like.ndim - 1)))
-
-
-def _quad(V: Tensor, M: Tensor) -> Tensor:
-    """Σ over all but the member dim of vᵀ M v. V (B, ..., n), M (n, n) or (B, n, n)."""
-    W = V.reshape(V.shape[0], -1, V.shape[-1])
-    return (W * (W @ M)).sum((1, 2))
