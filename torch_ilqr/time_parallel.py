@@ -162,7 +162,10 @@ def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logg
             for whole, part in zip((X, U, F, J, dsum, dmax, mu, sigma, status, G), out,
                                    strict=True):
                 whole[idx] = part
-        iters[idx] += 1
+        if full:
+            iters += 1
+        else:
+            iters[idx] += 1
         history.append(J.clone())
         report(logger, bar, it, J, idx.numel(), mu)
     return finish(X, U, J, G, iters, status, history, start, logger, bar)
@@ -206,8 +209,9 @@ class _Iteration:
                                                           dmax, A, Bu, lq.G[..., 1:])
         status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
         feasible_new = dmn <= self.dtol * (1.0 + Xn.abs().flatten(1).amax(-1))
-        small = (J - Jn).abs() <= s.tol * J.abs()
-        stationary = ~accepted & lq.ok & feasible & (-slope <= s.tol * J.abs())
+        tol_J = s.tol * J.abs()
+        small = (J - Jn).abs() <= tol_J
+        stationary = ~accepted & lq.ok & feasible & (-slope <= tol_J)
         status = _mark(status, accepted & feasible & feasible_new & small | stationary,
                        Status.CONVERGED)
         if s.line_search:
