@@ -250,17 +250,24 @@ class _Iteration:
             accepted[win] = True
         return (*out, accepted)
 
+    def _full_step(self, prob, Xc, Uc, phi, slope, sigma, ok):
+        """``_try`` for α = 1 alone without bounds: no stacking, no gathers."""
+        Fc = prob.step_all(Xc, Uc)
+        Jc, dsc, dmc = _merit_terms(prob.cost, Xc, Uc, Fc)
+        return (Xc, Uc, Fc, Jc, dsc, dmc), _full_step_accepted(self.s, Jc, dsc, phi, slope,
+                                                               sigma, ok)
+
     def _try(self, prob, X, U, dX, dU, phi, slope, sigma, alphas, ok, A, Bu, K):
         """Candidates X + α δX, U + α δU for every α in one batched evaluation (with bounds:
         projected, ``parallel_box.project_candidates``); per member the first acceptable one:
         ((X, U, F, J, Σ|d|, max|d|) picked, accepted (B,))."""
         s = self.s
         Bn = X.shape[0]
+        if prob.box is None and alphas == (1.0,):  # the full step, for every member
+            return self._full_step(prob, X + dX, U + dU, phi, slope, sigma, ok)
         a = torch.tensor(alphas, dtype=X.dtype, device=X.device)
         na = a.numel()
-        if prob.box is None and alphas == (1.0,):  # the full step: two adds
-            Xc, Uc = X + dX, U + dU
-        elif prob.box is None:
+        if prob.box is None:
             Xc = (X.unsqueeze(0) + a[:, None, None, None] * dX.unsqueeze(0)).flatten(0, 1)
             Uc = (U.unsqueeze(0) + a[:, None, None, None] * dU.unsqueeze(0)).flatten(0, 1)
         else:
@@ -281,6 +288,16 @@ class _Iteration:
         pick = first.clamp(max=na - 1) * Bn + torch.arange(Bn, device=X.device)
         picked = tuple(c.index_select(0, pick) for c in (Xc, Uc, Fc, Jc, dsc, dmc))
         return picked, accepted
+
+
+def _full_step_accepted(s, Jc, dsc, phi, slope, sigma, ok) -> Tensor:
+    """(B,) whether α = 1 is finite (J + Σ|d|: J, F and X_1..N finite) and, with a line
+    search, decreases the merit φ by at least ``armijo`` times its slope."""
+    good = torch.isfinite(Jc + dsc) & ok
+    if s.line_search:
+        phic = torch.addcmul(Jc, sigma, dsc)
+        good &= (phic < phi) & (phic - phi <= s.armijo * slope)
+    return good
 
 
 def _mark(status: Tensor, mask: Tensor, value: Status) -> Tensor:
