@@ -4,15 +4,18 @@ with defects by the Riccati recursion, and linear recursions z_{t+1} = M_t z_t +
 On a CPU the scans' O(log N) depth buys nothing: every combine (an n × n inverse and ~10
 products, 34 torch calls) costs its dispatch at small n, and the scan does several times the
 recursion's flops at any n.  The O(N) recursion as one compiled loop over (member, step) does
-the same solve 8-34x faster at n = 2 to 101 (``benchmarks/bench_latency.py --lq``); from
-n = BLAS_MIN_N its two n³ products per step call BLAS.  ``parallel_lqr.solve_lq`` and
+the same solve 7-27x faster at n = 2 to 101 (``benchmarks/bench_latency.py --lq``); from
+n = BLAS_MIN_N its n³ and n²m products per step call BLAS (SciPy's, through ``np.dot``: its
+threads follow OPENBLAS_NUM_THREADS / threadpoolctl).  Its forward sweep also returns the
+step's model (``parallel_lqr.step_model``).  ``parallel_lqr.solve_lq`` and
 ``scan.affine_scan`` use these kernels under ``method="auto"`` for CPU tensors that do not
 require grad, when numba is installed (``pip install torch-ilqr[fast]``).
 
 Problem and shapes as ``torch_ilqr.parallel_lqr`` (half-cost convention):
   A (B, N, n, n), Bu (B, N, n, m), d, q (B, N, n), r (B, N, m), q_N (B, n);
   Q, Q_f (n, n) or (B, n, n); R (m, m), (B, m, m) or (B, N, m, m).
-Single-threaded; compiled on first use per dtype (~2 s), cached on disk where numba can write.
+The loops are single-threaded; compiled on first use per dtype (~2 s), cached on disk where
+numba can write.
 """
 
 from __future__ import annotations
@@ -23,7 +26,8 @@ from torch import Tensor
 
 from torch_ilqr import _numba
 
-# from this state size on, the n³ products S A and Aᵀ(S A) call BLAS (np.dot) in the kernel
+# from this state size on, the products S A, S B, Bᵀ(S A), Aᵀ(S A) and Q_uxᵀK call BLAS
+# (np.dot) in the kernel; below it loops are faster (no call overhead)
 BLAS_MIN_N = 12
 
 
