@@ -222,7 +222,7 @@ def available() -> bool:
 def applies(*tensors: Tensor) -> bool:
     """Whether ``method="auto"`` takes the compiled path for these inputs: numba installed,
     every tensor on the CPU in float32/64 and not requiring grad.  (On a CPU the compiled
-    recursion was faster than the scans at every size measured, n = 2 to 101: 8-34x.)"""
+    recursion was faster than the scans at every size measured, n = 2 to 101: 7-27x.)"""
     return (available()
             and all(t.device.type == "cpu" and not t.requires_grad
                     and t.dtype in (torch.float32, torch.float64) for t in tensors))
