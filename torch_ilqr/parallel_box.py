@@ -1,4 +1,5 @@
-"""Control bounds in the time-parallel mode: an active-set LQ step solved by scans.
+"""Control bounds in the time-parallel mode: an active-set LQ step (scans or, on a CPU, the
+compiled recursion: ``parallel_lqr.solve_lq``'s ``method``).
 
 The associative scan cannot run a box QP per step, so each iteration fixes an active set and
 solves the LQ subproblem (``parallel_lqr.solve_lq``) on the remaining controls:
@@ -6,7 +7,7 @@ solves the LQ subproblem (``parallel_lqr.solve_lq``) on the remaining controls:
      adjoint of the linearized dynamics (λ_N = q_N, λ_k = q_k + A_kᵀ λ_{k+1}: one reverse
      affine scan); a control on a bound whose ν pushes outward is clamped;
   2. clamped controls are eliminated (δu_i = 0: their B columns and r entries zeroed, their R
-     rows and columns replaced by the diagonal), the rest solved by the scan;
+     rows and columns replaced by the diagonal), the rest solved by ``solve_lq``;
   3. a free control on a bound whose step leaves the box is clamped too and the members
      concerned are solved again (up to ``max_passes`` times), as in ``box_qp``.
 The line search then clamps U + α δU onto the box and moves the states by the linear

@@ -110,8 +110,8 @@ class ILQR(nn.Module):
     bound the controls: the backward pass solves a box QP per step (box-DDP, Tassa, Mansard
     & Todorov 2014), the clamped controls get zero feedback, and the forward pass clamps.
     U0 must satisfy the bounds (a feasible start).  No bounds: the unbounded code path.
-    With ``time_parallel=True`` the bounds are handled by active-set LQ steps solved by
-    scans (``torch_ilqr.parallel_box``), the line search projecting onto the box.
+    With ``time_parallel=True`` the bounds are handled by active-set LQ steps
+    (``torch_ilqr.parallel_box``), the line search projecting onto the box.
     """
 
     def __init__(

@@ -6,7 +6,8 @@ closed by the iterations.  Per iteration:
   1. F and its Jacobians at every (member, step) pair in one batched call each (backward
      Euler: one batched Newton solve over all steps, started from X_{k+1});
   2. the LQ subproblem with defects solved by associative scans (``parallel_lqr.solve_lq``):
-     O(log N) sequential depth;
+     O(log N) sequential depth; on a CPU with numba by default one compiled Riccati
+     recursion instead (``compiled_lq``, ``TimeParallel.lq_method``), which is faster there;
   3. X + α δX, U + α δU for α = 1, then every other step size α in one batched evaluation
      for the members it failed; the largest α that decreases the merit
      φ = J + σ Σ_k ‖d_k‖₁ by at least ``armijo`` times its directional derivative is taken
