@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from functools import cache
 
+OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
+
 
 @cache
 def jit():
@@ -14,7 +16,19 @@ def jit():
         import numba
     except ImportError:
         return None
-    return numba.njit(cache=True, nogil=True, error_model="numpy")
+    return numba.njit(**OPTIONS)
+
+
+@cache
+def inlined():
+    """``jit()`` for helpers that kernels call per step: inlined into them (numba IR level;
+    a call through numba's calling convention costs ~0.1 µs, like a small step's work)."""
+    njit = jit()
+    if njit is None:
+        return None
+    import numba
+
+    return numba.njit(**OPTIONS, inline="always")
 
 
 def kernels(build):

@@ -127,3 +127,42 @@ def sparse_weight(S, name: str, *, dtype=torch.float64, device=None,
             raise ValueError(f"{name} must be symmetric positive semidefinite, but its smallest "
                              f"eigenvalue is {lo:.3g}")
     return SparseMatrix.from_scipy(S, dtype=dtype, device=device, name=name)
+
+
+class ColumnPattern:
+    """The nonzero positions of (n, n) matrices in CSC order, the diagonal always included:
+    ``ptr`` (n+1,) column pointers, ``rows`` and ``cols`` (nnz,), ``diagonal`` (n,) the
+    positions of the entries (i, i).  Values on the pattern are (..., nnz) tensors."""
+
+    def __init__(self, mask: Tensor):
+        n = mask.shape[-1]
+        if mask.shape != (n, n):
+            raise ValueError(f"mask must be a square (n, n) matrix, got {tuple(mask.shape)}")
+        eye = torch.eye(n, dtype=torch.bool, device=mask.device)
+        self.n = n
+        self.cols, self.rows = (mask.bool() | eye).mT.nonzero().unbind(-1)  # column-major
+        self.ptr = torch.zeros(n + 1, dtype=torch.long, device=mask.device)
+        self.ptr[1:] = torch.bincount(self.cols, minlength=n).cumsum(0)
+        self.diagonal = self.positions(eye.nonzero()[:, 0], eye.nonzero()[:, 1])
+
+    @property
+    def nnz(self) -> int:
+        return int(self.rows.numel())
+
+    def positions(self, rows: Tensor, cols: Tensor) -> Tensor:
+        """The positions (k,) of entries (rows[k], cols[k]), all in the pattern."""
+        keys = self.cols * self.n + self.rows  # increasing in CSC order
+        where = torch.searchsorted(keys, cols * self.n + rows)
+        if not bool((keys[where.clamp(max=keys.numel() - 1)] == cols * self.n + rows).all()):
+            raise ValueError("entries outside the sparsity pattern")
+        return where
+
+    def gather(self, M: Tensor) -> Tensor:
+        """M's values on the pattern, (..., nnz) from M (..., n, n)."""
+        return M.flatten(-2).index_select(-1, self.rows * self.n + self.cols)
+
+    def dense(self, values: Tensor) -> Tensor:
+        """(..., n, n) from values (..., nnz)."""
+        n = self.n
+        out = values.new_zeros(*values.shape[:-1], n * n)
+        return out.index_copy_(-1, self.rows * n + self.cols, values).unflatten(-1, (n, n))

@@ -105,6 +105,13 @@ class DiscreteDynamics(nn.Module):
         x_next = X[..., 1:, :] if X.shape[-2] == N + 1 else None
         return self.step_jacobians(X[..., :N, :], U, x_next)
 
+    def sparse_linearize(self, X: Tensor, U: Tensor):
+        """``linearize`` with A in sparse form, (pattern, A's values (..., N, nnz), B
+        (..., N, n, m)) for a ``ColumnPattern`` shared by every step, where the dynamics know
+        one (``DiscretizedSystem`` by explicit Euler of a system with ``sparse_jacobians``);
+        else None.  The compiled backward pass then costs O(n · nnz) per step, not O(n³)."""
+        return None
+
     def extra_repr(self) -> str:
         return f"state_dim={self.state_dim}, control_dim={self.control_dim}"
 
@@ -346,6 +353,20 @@ class DiscretizedSystem(DiscreteDynamics):
             raise ValueError(f"X must have N+1 = {U.shape[-2] + 1} time steps, got "
                              f"{tuple(X.shape)}")
         return form.backward_euler_linearization(X[..., 1:, :], self.dt)
+
+    def sparse_linearize(self, X: Tensor, U: Tensor):
+        """Explicit Euler of a system with ``sparse_jacobians(x, u)`` (e.g. a
+        ``QuadraticSystem`` with a sparse quadratic term): A_k = I + dt f_x on f_x's pattern."""
+        sparse = getattr(self.system, "sparse_jacobians", None)
+        if self.method != "euler" or sparse is None:
+            return None
+        found = sparse(X[..., :U.shape[-2], :], U)
+        if found is None:
+            return None
+        pattern, fx, fu = found
+        values = self.dt * fx
+        values[..., pattern.diagonal] += 1.0
+        return pattern, values, self.dt * fu
 
     def step_jacobians(
         self, x: Tensor, u: Tensor, x_next: Tensor | None = None

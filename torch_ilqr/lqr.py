@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torch_ilqr import compiled_lq
 from torch_ilqr._linalg import mm, symmetric_part
 from torch_ilqr._sparse import to_dense
 from torch_ilqr._validation import as_tensor, check_psd
@@ -218,18 +219,38 @@ class BackwardPass:
 
 
 class Jacobians:
-    """A_k, B_k of every step, handed out per step in the augmented form augment(A_k, B_k)."""
+    """A_k, B_k of every step, handed out per step in the augmented form augment(A_k, B_k).
 
-    def __init__(self, A: Tensor, Bu: Tensor):
-        self.A, self.Bu = A, Bu
-        n, m = A.shape[-1], Bu.shape[-1]
-        self.small = A.shape[0] * A.shape[1] * (n + 1) * (n + m + 1) <= AUGMENT_ALL_MAX_ENTRIES
-        # time-major (N, B, ·, ·): each step's matrices contiguous (at large B a slice of a
-        # member-major tensor strides across pages, and the batched products slow down ~3x)
-        self._steps = augment(A.transpose(0, 1), Bu.transpose(0, 1)).unbind(0) if self.small \
-            else None
+    A (B, N, n, n) dense, or None with ``sparse`` = (pattern, values): a ``ColumnPattern`` of
+    A's nonzeros and their values (B, N, nnz), as ``DiscreteDynamics.sparse_linearize`` gives
+    them; ``.A`` is then formed on first use.
+    """
+
+    def __init__(self, A: Tensor | None, Bu: Tensor, sparse=None):
+        if A is None and sparse is None:
+            raise ValueError("Jacobians needs a dense A or its sparse form")
+        self._A, self.Bu, self.sparse = A, Bu, sparse
+        n, m = Bu.shape[-2], Bu.shape[-1]
+        self.small = Bu.shape[0] * Bu.shape[1] * (n + 1) * (n + m + 1) <= AUGMENT_ALL_MAX_ENTRIES
+        self._steps = None
+
+    @property
+    def A(self) -> Tensor:
+        """(B, N, n, n) dense."""
+        if self._A is None:
+            self._A = self.sparse[0].dense(self.sparse[1])
+        return self._A
+
+    def select(self, idx: Tensor) -> Jacobians:
+        """The Jacobians of members ``idx``."""
+        sparse = None if self.sparse is None else (self.sparse[0], self.sparse[1][idx])
+        return Jacobians(None if self._A is None else self._A[idx], self.Bu[idx], sparse)
 
     def __getitem__(self, t: int) -> Tensor:
+        if self.small and self._steps is None:
+            # time-major (N, B, ·, ·): each step's matrices contiguous (at large B a slice of a
+            # member-major tensor strides across pages, and the batched products slow down ~3x)
+            self._steps = augment(self.A.transpose(0, 1), self.Bu.transpose(0, 1)).unbind(0)
         if self._steps is not None:
             return self._steps[t]
         return augment(self.A[:, t], self.Bu[:, t])
@@ -242,21 +263,37 @@ class Jacobians:
         return P[..., 0], P[..., 1:] + A
 
 
+BACKWARD_METHODS = ("auto", "torch", "compiled")
+
+
 def backward_pass(
-    A: Tensor, Bu: Tensor, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tensor | None = None
+    A: Tensor, Bu: Tensor, X: Tensor, U: Tensor, cost: QuadraticCost, mu: Tensor | None = None,
+    method: str = "auto",
 ) -> BackwardPass:
-    """Riccati sweep about (X, U). A (B,N,n,n), Bu (B,N,n,m), X (B,N+1,n), U (B,N,m)."""
-    return _backward(Jacobians(A, Bu), X, U, cost, mu)
+    """Riccati sweep about (X, U). A (B,N,n,n), Bu (B,N,n,m), X (B,N+1,n), U (B,N,m).
+    ``method`` as ``ILQR(backward=...)``."""
+    return _backward(Jacobians(A, Bu), X, U, cost, mu, method=method)
 
 
-def _backward(F: Jacobians, X: Tensor, U: Tensor, cost, mu: Tensor | None, box=None):
+def _backward(F: Jacobians, X: Tensor, U: Tensor, cost, mu: Tensor | None, box=None,
+              method: str = "auto"):
     """The sweep; ``box`` a ``ControlBounds`` (B, N, m) or None (unbounded, the fast path).
 
     A cost with a ``quadratize(X, U)`` method (``AutodiffCost``) gives per-step stage models
     (B, N, 1+n+m, 1+n+m) and the terminal (B, 1+n, 1+n); a ``QuadraticCost`` its closed form.
+    ``method``: "torch" (the step as batched torch products, any device, autograd), "compiled"
+    (one compiled recursion per member, ``compiled_lq.riccati_backward``: an unbounded
+    QuadraticCost on CPU tensors without grad, numba installed; A in CSC form when sparse)
+    or "auto" (compiled where it can run, else torch).
     """
+    if method not in BACKWARD_METHODS:
+        raise ValueError(f"backward must be one of {BACKWARD_METHODS}, got {method!r}")
     if mu is not None and not bool(mu.any()):
         mu = None  # the unshifted step is the same step, with half the work
+    if method != "torch":
+        compiled = _compiled_backward(F, X, U, cost, mu, box, method == "compiled")
+        if compiled is not None:
+            return compiled
     N = U.shape[1]
     if hasattr(cost, "quadratize"):
         Ls, S = cost.quadratize(X, U)
@@ -276,6 +313,33 @@ def _backward(F: Jacobians, X: Tensor, U: Tensor, cost, mu: Tensor | None, box=N
     d2 = S[:, 0, 0] - 2.0 * d1  # c_0 = Σ (2 kᵀQ_u + kᵀQ_uu k)
     finite = finite_rows(G) & torch.isfinite(d1 + d2)
     return BackwardPass(G, d1, d2, ok & finite, finite)
+
+
+def _compiled_backward(F: Jacobians, X, U, cost, mu, box, required: bool):
+    """The compiled sweep's BackwardPass, or None where it does not apply (``required``: a
+    ValueError saying why instead)."""
+    unsupported = ("control bounds" if box is not None else
+                   "an AutodiffCost" if hasattr(cost, "quadratize") else None)
+    if unsupported is not None:
+        if required:
+            raise ValueError(f'backward="compiled" solves the unbounded LQ step of a '
+                             f"QuadraticCost; it does not support {unsupported}")
+        return None
+    qx, ru, sN = cost.gradients(X, U)
+    Q, Qf = to_dense(cost.Q), to_dense(cost.Qf)
+    A = F.sparse[1] if F.sparse is not None else F.A
+    mu_t = () if mu is None else (mu,)
+    if not compiled_lq.chosen("compiled" if required else "auto", A, F.Bu, Q, cost.R, Qf, qx,
+                              ru, sN, *mu_t):
+        return None
+    pattern = None
+    if F.sparse is not None:
+        pattern, A = F.sparse
+    elif (pattern := compiled_lq.column_pattern(A)) is not None:
+        A = pattern.gather(A)  # A's nonzeros only: O(n · nnz) products per step
+    G, d1, d2, pd, finite = compiled_lq.riccati_backward(A, F.Bu, Q, cost.R, Qf, qx, ru, sN,
+                                                         mu, pattern)
+    return BackwardPass(G, d1, d2, pd & finite, finite)
 
 
 def _quadratic_models(cost: QuadraticCost, X: Tensor, U: Tensor, small: bool):

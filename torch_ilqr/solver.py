@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from torch_ilqr import implicit
+from torch_ilqr import compiled_lq, implicit
 from torch_ilqr import time_parallel as _tp
 from torch_ilqr._iterations import finish, progress_bar, report
 from torch_ilqr._linalg import matvec
@@ -25,7 +25,7 @@ from torch_ilqr.autodiff_cost import AutodiffCost
 from torch_ilqr.bounds import ControlBounds, check_bounds
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
-from torch_ilqr.lqr import Jacobians, _backward, finite_rows
+from torch_ilqr.lqr import BACKWARD_METHODS, Jacobians, _backward, finite_rows
 from torch_ilqr.result import ILQRResult, Status
 
 DEFAULT_ALPHAS = tuple(0.5**i for i in range(10))
@@ -134,6 +134,7 @@ class ILQR(nn.Module):
         time_parallel=False,
         u_lower=None,
         u_upper=None,
+        backward: str = "auto",
     ):
         super().__init__()
         for attr in ("state_dim", "control_dim", "step", "linearize"):
@@ -175,6 +176,9 @@ class ILQR(nn.Module):
         self.memory_budget = memory_budget
         self.time_parallel = _tp.options(time_parallel)
         self.bounds = check_bounds(u_lower, u_upper)  # (lower, upper) or None
+        if backward not in BACKWARD_METHODS:
+            raise ValueError(f"backward must be one of {BACKWARD_METHODS}, got {backward!r}")
+        self.backward = backward
         if self.time_parallel is not None and not isinstance(cost, QuadraticCost):
             raise ValueError("time_parallel=True supports a QuadraticCost only; use the "
                              "sequential mode (time_parallel=False) for an AutodiffCost")
@@ -306,9 +310,9 @@ class ILQR(nn.Module):
             Xa, Ua, Ja, mua = (X, U, J, mu) if full else _rows(idx, X, U, J, mu)
             dyn_a, cost_a = (dyn, cost) if full else (dyn.select(idx), cost.select(idx))
             box_a = box if full or box is None else box.select(idx)
-            jac = Jacobians(*dyn_a.linearize(Xa, Ua))
+            jac = self._linearize(dyn_a, cost_a, Xa, Ua, box_a)
             use_mu = self.line_search or self.regularization > 0
-            bw = _backward(jac, Xa, Ua, cost_a, mua if use_mu else None, box_a)
+            bw = _backward(jac, Xa, Ua, cost_a, mua if use_mu else None, box_a, self.backward)
             if self.line_search:
                 Xn, Un, Jn, st, mua = self._line_search(dyn_a, cost_a, Xa, Ua, Ja, bw, mua, jac,
                                                         box_a)
@@ -325,6 +329,17 @@ class ILQR(nn.Module):
 
     def forward(self, x0, U0) -> ILQRResult:
         return self.solve(x0, U0)
+
+    def _linearize(self, dyn, cost, X: Tensor, U: Tensor, box) -> Jacobians:
+        """The Jacobians about (X, U): A in sparse form where the compiled backward pass will
+        use it (``DiscreteDynamics.sparse_linearize``), else dense."""
+        if (self.backward != "torch" and box is None and isinstance(cost, QuadraticCost)
+                and compiled_lq.applies(X, U)):
+            found = dyn.sparse_linearize(X, U)
+            if found is not None:
+                pattern, values, Bu = found
+                return Jacobians(None, Bu, (pattern, values))
+        return Jacobians(*dyn.linearize(X, U))
 
     def _converged(self, J_old: Tensor, J_new: Tensor) -> Tensor:
         return (J_old - J_new).abs() <= self.tol * J_old.abs()
@@ -352,10 +367,10 @@ class ILQR(nn.Module):
             if trial.numel() == 0:
                 break
             everyone = trial.numel() == J.shape[0]
-            tensors = (X, U, bw.G, jac.A, jac.Bu)
-            Xs, Us, Gs, As, Bs = tensors if everyone else _rows(trial, *tensors)
+            tensors = (X, U, bw.G)
+            Xs, Us, Gs = tensors if everyone else _rows(trial, *tensors)
             dyn_t, cost_t = (dyn, cost) if everyone else (dyn.select(trial), cost.select(trial))
-            jac_t = jac if everyone else Jacobians(As, Bs)
+            jac_t = jac if everyone else jac.select(trial)
             box_t = box if everyone or box is None else box.select(trial)
             Xt, Ut = _forward(dyn_t, Xs, Us, Gs, alpha, jac_t, box_t)
             Jt = cost_t.evaluate(Xt, Ut)

@@ -15,6 +15,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from torch_ilqr import compiled_lq
+from torch_ilqr._sparse import ColumnPattern
 from torch_ilqr._validation import as_tensor, check_finite, check_input, check_shape
 from torch_ilqr.systems.base import ControlSystem
 
@@ -39,6 +41,12 @@ class QuadraticTerm(nn.Module):
 
     def jacobian(self, x: Tensor) -> Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def jacobian_entries(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor] | None:
+        """The Jacobian's entries as (rows (e,), cols (e,), values (..., e)), duplicates
+        summed, when a fixed set of positions holds every nonzero; None (the default) when
+        the Jacobian is dense in general."""
+        return None
 
     def project(self, V: Tensor, W: Tensor) -> Tensor:  # pragma: no cover - abstract
         """G_r = Wᵀ G (V ⊗ V) as an (r, r, r) tensor.  V, W (n, r)."""
@@ -124,6 +132,12 @@ class SparseQuadraticTerm(QuadraticTerm):
         vals = self.values.repeat(2) * x.index_select(-1, self._jac_source)
         J = x.new_zeros(*x.shape[:-1], n * n).index_add_(-1, self._jac_index, vals)
         return J.reshape(*x.shape[:-1], n, n)
+
+    def jacobian_entries(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """d q_i / d x_j = v x_k and d q_i / d x_k = v x_j per nonzero: 2 nnz entries."""
+        n = self.state_dim
+        vals = self.values.repeat(2) * x.index_select(-1, self._jac_source)
+        return self._jac_index // n, self._jac_index % n, vals
 
     def project(self, V: Tensor, W: Tensor) -> Tensor:
         i, j, k = self.indices
@@ -281,6 +295,36 @@ class QuadraticSystem(ControlSystem):
         lead = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         fx = self.A + self.G.jacobian(x)
         return fx.expand(*lead, *self.A.shape), self.B.expand(*lead, *self.B.shape)
+
+    def sparse_jacobians(self, x: Tensor, u: Tensor):
+        """(pattern, f_x on it (..., nnz), f_u (..., n, m)) with the ``ColumnPattern`` of A's
+        and the quadratic term's nonzeros (and the diagonal), shared by every x; None when the
+        term has no sparse Jacobian (``QuadraticTerm.jacobian_entries``) or f_x is denser than
+        ``compiled_lq.SPARSE_JACOBIAN_MAX_DENSITY``.  O(nnz) per sample instead of O(n²)."""
+        self._check_input(x, "x", self.state_dim)
+        self._check_input(u, "u", self.control_dim)
+        entries = self.G.jacobian_entries(x)
+        if entries is None:
+            return None
+        rows, cols, vals = entries
+        key = (self.A.data_ptr(), self.A._version, rows.data_ptr())
+        cached = getattr(self, "_pattern_cache", None)
+        if cached is None or cached[0] != key:
+            mask = self.A != 0
+            mask[rows, cols] = True
+            n = self.state_dim
+            dense = int(mask.sum()) > compiled_lq.SPARSE_JACOBIAN_MAX_DENSITY * n * n
+            pattern = None if dense else ColumnPattern(mask)
+            cached = (key, pattern, None if pattern is None else
+                      (pattern.gather(self.A), pattern.positions(rows, cols)))
+            self._pattern_cache = cached
+        pattern = cached[1]
+        if pattern is None:
+            return None
+        base, where = cached[2]
+        lead = torch.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        fx = base.expand(*lead, -1).clone().index_add_(-1, where, vals.expand(*lead, -1))
+        return pattern, fx, self.B.expand(*lead, *self.B.shape)
 
     def output(self, x: Tensor) -> Tensor:
         """y = C x (..., p) from x (..., n)."""
