@@ -338,7 +338,7 @@ def _compiled_backward(F: Jacobians, X, U, cost, mu, box, required: bool):
     elif (pattern := compiled_lq.column_pattern(A)) is not None:
         A = pattern.gather(A)  # A's nonzeros only: O(n · nnz) products per step
     G, d1, d2, pd, finite = compiled_lq.riccati_backward(A, F.Bu, Q, cost.R, Qf, qx, ru, sN,
-                                                         mu, pattern)
+                                                         mu, pattern=pattern)
     return BackwardPass(G, d1, d2, pd & finite, finite)
 
 
