@@ -36,19 +36,6 @@ BLAS_MIN_N = 12
 def _kernels(jit):
 
     @_numba.inlined()
-    def tmul(M, X, out, blas):  # pragma: no cover - compiled
-        # out = Mᵀ X for dense M (n, k), X (n, p), out (k, p)
-        if blas:
-            np.dot(M.T, X, out)
-            return
-        out[:] = 0.0
-        for i in range(M.shape[0]):
-            for a in range(M.shape[1]):
-                mia = M[i, a]
-                for j in range(X.shape[1]):
-                    out[a, j] += mia * X[i, j]
-
-    @_numba.inlined()
     def sparse_tmul(ptr, row, Av, X, out):  # pragma: no cover - compiled
         # out = Aᵀ X for A (n, n) in CSC form, X (n, p): row j of out from column j of A
         for j in range(ptr.shape[0] - 1):
@@ -59,64 +46,90 @@ def _kernels(jit):
                     out[j, i] += v * X[rp, i]
 
     @_numba.inlined()
-    def riccati_step(S1, w, At, ptr, row, Av, Bt, Qb, Rt, qt, rt, shift, SA, SB, P, H0, Hx,
-                     Y0, Yx, K, Quu, L, S0, s0, Gt):  # pragma: no cover - compiled
-        # One step from the value (S1, costate w = s_{t+1} + S_{t+1} d_t): the gains
-        # Gt = [k | K], S0 = sym(Q + AᵀSA + Yxᵀ K), s0 = q + Aᵀw + ½(Kᵀ Y0 + Yxᵀ k) where
-        # Y = H (shift 0: the exact minimizer, then s0 = q + Aᵀw + Q_uxᵀ k) or Q_uu G + 2H
-        # (the value of the shifted gains,
-        # Tassa, Erez & Todorov 2012, eq. 11).  A dense (At) or, when ptr is not empty, in
-        # CSC form: column j's entries Av[p] in rows row[p], p in ptr[j]:ptr[j+1].
+    def riccati_step(S, s, iS, j1, j0, d, bd, A, ba, ptr, row, Av, bv, Bu, b, t, Q, bq, R, br, tr,
+                     q, r, shift, work, G):  # pragma: no cover - compiled
+        # One step from (S1, s1) = (S[iS, j1], s[iS, j1]) with the defect d[bd, t]: the
+        # gains G[b, t] = [k | K] and S0 = S[iS, j0] = sym(Q + AᵀSA + Q_uxᵀK), s0 = q + Aᵀw +
+        # Q_uxᵀk with w = s1 + S1 d (shift 0: the exact minimizer).  A relative
+        # Levenberg–Marquardt shift > 0 factors Q_uu + shift · tr(Q_uu)/m · I and takes the
+        # value of those gains (Tassa, Erez & Todorov 2012, eq. 11): Q_ux and Q_u replaced by
+        # Y = Q_uu G + 2[Q_u | Q_ux] in the updates, and s0 gets ½(KᵀY_u − Y_xᵀk) more.  A
+        # dense (A[ba, t]), or in CSC form when ptr is not empty: column j's entries
+        # Av[bv, t, p] in rows row[p], p in ptr[j]:ptr[j+1].  Whole arrays and indices, not
+        # views, come in: at small n a view per argument costs as much as the arithmetic.
         # Returns (Q_uu + shift positive definite, kᵀQ_u, kᵀQ_uu k).
+        # (CPython passes more than 30 arguments as a tuple, which numba cannot inline: the
+        # buffers come as one tuple, ``workspace``)
+        w, SA, SB, P, H, Hx, K, L, Quu = work
+        S1, At, Bt, Gt = S[iS, j1], A[ba, t], Bu[b, t], G[b, t]
         n, m = Bt.shape
         blas = n >= BLAS_MIN_N  # the n³ and n²m products by BLAS (np.dot), else as loops
         sparse = ptr.shape[0] > 0
+        Avt = Av[bv, t] if sparse else Av[0, 0]
         if sparse:  # P = Aᵀ S (S symmetric), then SA = Pᵀ
-            sparse_tmul(ptr, row, Av, S1, P)
+            sparse_tmul(ptr, row, Avt, S1, P)
             SA[:] = P.T
         elif blas:
             np.dot(S1, At, SA)
         if blas:
             np.dot(S1, Bt, SB)
-        else:  # (the inner loops run along contiguous rows: they vectorize)
-            for i in range(n):
-                SB[i] = 0.0
+        # (the inner loops run along contiguous rows: they vectorize)
+        for i in range(n):
+            acc = s[iS, j1, i]
+            for l in range(n):
+                acc += S1[i, l] * d[bd, t, l]
+            w[i] = acc  # s + S d
+            if blas:
+                continue
+            SB[i] = 0.0
+            if not sparse:
+                SA[i] = 0.0
+            for l in range(n):
+                sil = S1[i, l]
                 if not sparse:
-                    SA[i] = 0.0
-                for l in range(n):
-                    sil = S1[i, l]
-                    if not sparse:
-                        for j in range(n):
-                            SA[i, j] += sil * At[l, j]
-                    for c in range(m):
-                        SB[i, c] += sil * Bt[l, c]
-        # [Q_u | Q_ux] = [r + Bᵀw | BᵀSA]
-        for a in range(m):
-            acc = rt[a]
-            for i in range(n):
-                acc += Bt[i, a] * w[i]
-            H0[a] = acc
+                    for j in range(n):
+                        SA[i, j] += sil * At[l, j]
+                for c in range(m):
+                    SB[i, c] += sil * Bt[l, c]
+        loops = not blas and not sparse
+        H[:, 0] = r[b, t]  # [Q_u | Q_ux] = [r + Bᵀw | BᵀSA]
         if sparse:  # Q_ux = (SB)ᵀ A over A's nonzeros
             for j in range(n):
                 for a in range(m):
                     acc = 0.0
                     for p in range(ptr[j], ptr[j + 1]):
-                        acc += Av[p] * SB[row[p], a]
-                    Hx[a, j] = acc
+                        acc += Avt[p] * SB[row[p], a]
+                    H[a, 1 + j] = acc
+        elif blas:
+            np.dot(Bt.T, SA, Hx)
+            H[:, 1:] = Hx
         else:
-            tmul(Bt, SA, Hx, blas)
-        trace = 0.0
-        for a in range(m):  # Q_uu = R + BᵀSB
-            for c in range(m):
-                acc = 0.5 * (Rt[a, c] + Rt[c, a])
+            H[:, 1:] = 0.0
+        for i in range(n):
+            wi = w[i]
+            for a in range(m):
+                bia = Bt[i, a]
+                H[a, 0] += bia * wi
+                if loops:
+                    for j in range(n):
+                        H[a, 1 + j] += bia * SA[i, j]
+        add = 0.0
+        if shift != 0.0:  # shift · tr(Q_uu) / m
+            for a in range(m):
+                acc = R[br, tr, a, a]
+                for i in range(n):
+                    acc += Bt[i, a] * SB[i, a]
+                add += acc
+            add *= shift / m
+        for a in range(m):  # Q_uu = R + BᵀSB, factored row by row (lower triangle)
+            for c in range(a + 1):
+                acc = 0.5 * (R[br, tr, a, c] + R[br, tr, c, a])
                 for i in range(n):
                     acc += Bt[i, a] * SB[i, c]
                 Quu[a, c] = acc
-            trace += Quu[a, a]
-        add = shift * trace / m  # the relative Levenberg–Marquardt shift
-        for a in range(m):  # Cholesky factor of Q_uu + add I, row by row (lower triangle)
-            for c in range(a + 1):
-                acc = 0.5 * (Quu[a, c] + Quu[c, a]) + (add if a == c else 0.0)
+                Quu[c, a] = acc
+                if c == a:
+                    acc += add
                 for e in range(c):
                     acc -= L[a, e] * L[c, e]
                 if c < a:
@@ -125,9 +138,9 @@ def _kernels(jit):
                     L[a, a] = np.sqrt(acc)
                 else:
                     return False, 0.0, 0.0
-        for j in range(1 + n):  # G = −(Q_uu + add I)⁻¹ [Q_u | Q_ux]: forward, back substitution
+        for j in range(1 + n):  # G = −Q_uu⁻¹ [Q_u | Q_ux]: forward, back substitution
             for a in range(m):
-                acc = H0[a] if j == 0 else Hx[a, j - 1]
+                acc = H[a, j]
                 for e in range(a):
                     acc -= L[a, e] * Gt[e, j]
                 Gt[a, j] = acc / L[a, a]
@@ -139,77 +152,76 @@ def _kernels(jit):
         Gt *= -1.0
         d1, d2 = 0.0, 0.0
         for a in range(m):
-            d1 += Gt[a, 0] * H0[a]
+            d1 += Gt[a, 0] * H[a, 0]
             for c in range(m):
                 d2 += Gt[a, 0] * Quu[a, c] * Gt[c, 0]
-        exact = shift == 0.0
-        if blas or not exact:
-            K[:] = Gt[:, 1:]
-        if not exact:
+        s0 = s[iS, j0]
+        s0[:] = q[b, t]
+        if shift != 0.0:  # H ← Y = Q_uu G + 2H; s0 += ½(KᵀY_u − Y_xᵀk)
+            H *= 2.0
             for a in range(m):
-                Y0[a] = 2.0 * H0[a]
-                Yx[a] = 2.0 * Hx[a]
                 for c in range(m):
-                    qac = Quu[a, c]
-                    Y0[a] += qac * Gt[c, 0]
-                    for j in range(n):
-                        Yx[a, j] += qac * K[c, j]
-        Ux = Hx if exact else Yx
-        if sparse:  # P = AᵀSA
-            sparse_tmul(ptr, row, Av, SA, P)
-        else:
-            tmul(At, SA, P, blas)
-        # s_t = q + Aᵀw + ½(Kᵀ Y0 + Yxᵀ k)
-        s0[:] = qt
+                    for j in range(1 + n):
+                        H[a, j] += Quu[a, c] * Gt[c, j]
+            for a in range(m):
+                for i in range(n):
+                    s0[i] += 0.5 * (Gt[a, 1 + i] * H[a, 0] - H[a, 1 + i] * Gt[a, 0])
+            if blas:
+                Hx[:] = H[:, 1:]
+        # S_t = sym(Q + AᵀSA + Q_uxᵀ K),  s_t = q + Aᵀ(s + S d) + Q_uxᵀ k
         if sparse:
+            sparse_tmul(ptr, row, Avt, SA, P)
             for j in range(n):
                 acc = 0.0
                 for p in range(ptr[j], ptr[j + 1]):
-                    acc += Av[p] * w[row[p]]
+                    acc += Avt[p] * w[row[p]]
                 s0[j] += acc
         else:
+            if blas:
+                np.dot(At.T, SA, P)
+            else:
+                P[:] = 0.0
             for l in range(n):
                 wl = w[l]
                 for i in range(n):
-                    s0[i] += At[l, i] * wl
-        for a in range(m):  # exact: Q_uxᵀ k, the same as ½(KᵀQ_u + Q_uxᵀ k) there
-            if exact:
-                ka = Gt[a, 0]
-                for i in range(n):
-                    s0[i] += Hx[a, i] * ka
-            else:
-                ya, ka = 0.5 * Y0[a], 0.5 * Gt[a, 0]
-                for i in range(n):
-                    s0[i] += K[a, i] * ya + Yx[a, i] * ka
+                    ali = At[l, i]
+                    s0[i] += ali * wl
+                    if not blas:
+                        for j in range(n):
+                            P[i, j] += ali * SA[l, j]
         if blas:
-            P += np.dot(Ux.T, K)
-        else:
-            for a in range(m):
-                for i in range(n):
-                    yai = Ux[a, i]
+            if sparse and shift == 0.0:
+                Hx[:] = H[:, 1:]
+            K[:] = Gt[:, 1:]
+            P += np.dot(Hx.T, K)
+        for a in range(m):
+            for i in range(n):
+                hai = H[a, 1 + i]
+                s0[i] += hai * Gt[a, 0]
+                if not blas:
                     for j in range(n):
-                        P[i, j] += yai * Gt[a, 1 + j]
+                        P[i, j] += hai * Gt[a, 1 + j]
+        S0 = S[iS, j0]
         for i in range(n):
             for j in range(i + 1):
-                v = 0.5 * (P[i, j] + P[j, i] + Qb[i, j] + Qb[j, i])
+                v = 0.5 * (P[i, j] + P[j, i] + Q[bq, i, j] + Q[bq, j, i])
                 S0[i, j] = v
                 S0[j, i] = v
         return True, d1, d2
 
     @jit
     def workspace(n, m, like):  # pragma: no cover - compiled
-        # SA, SB, P, H0, Hx, Y0, Yx, K, Quu, L of ``riccati_step``
+        # w, SA, SB, P, H, Hx, K, L, Quu of ``riccati_step``
         dt = like.dtype
-        return (np.empty((n, n), dt), np.empty((n, m), dt), np.empty((n, n), dt),
-                np.empty(m, dt), np.empty((m, n), dt), np.empty(m, dt), np.empty((m, n), dt),
+        return (np.empty(n, dt), np.empty((n, n), dt), np.empty((n, m), dt),
+                np.empty((n, n), dt), np.empty((m, 1 + n), dt), np.empty((m, n), dt),
                 np.empty((m, n), dt), np.empty((m, m), dt), np.empty((m, m), dt))
 
     @jit
     def lq_sweep(A, Bu, d, Q, R, Qf, q, r, qN, Rm, S, s, G, dX, dU, ok, model):  # pragma: no cover
         Bn, N, n, m = Bu.shape
-        SA, SB, P, H0, Hx, Y0, Yx, K, Quu, L = workspace(n, m, A)
-        w = np.empty(n, A.dtype)
-        dense, no_values = np.empty(0, np.int64), np.empty(0, A.dtype)
+        work = workspace(n, m, A)
+        dense, no_values = np.empty(0, np.int64), np.empty((1, 1, 0), A.dtype)
         for b in range(Bn):
             bq, bf, br = min(b, Q.shape[0] - 1), min(b, Qf.shape[0] - 1), min(b, R.shape[0] - 1)
             per_step = R.shape[1] > 1
@@ -217,20 +229,14 @@ def _kernels(jit):
             S[b, N] = Qf[bf]
             good = True
             for t in range(N - 1, -1, -1):
-                St = S[b, t + 1]
-                for i in range(n):
-                    acc = s[b, t + 1, i]
-                    for l in range(n):
-                        acc += St[i, l] * d[b, t, l]
-                    w[i] = acc  # s + S d
-                Rt = R[br, t if per_step else 0]
-                good, _, _ = riccati_step(St, w, A[b, t], dense, dense, no_values, Bu[b, t],
-                                          Q[bq], Rt, q[b, t], r[b, t], 0.0, SA, SB, P, H0, Hx,
-                                          Y0, Yx, K, Quu, L, S[b, t], s[b, t], G[b, t])
+                tr = t if per_step else 0
+                good, _, _ = riccati_step(S, s, b, t + 1, t, d, b, A, b, dense, dense,
+                                          no_values, 0, Bu, b, t, Q, bq, R, br, tr, q, r, 0.0,
+                                          work, G)
                 if not good:
                     break
             if not good:  # not positive definite: no step (NaN where Q_uu itself was not finite)
-                fill = 0.0 if np.isfinite(SB).all() and np.isfinite(Rt).all() else np.nan
+                fill = 0.0 if np.isfinite(work[2]).all() and np.isfinite(R[br]).all() else np.nan
                 S[b] = fill
                 s[b] = fill
                 G[b] = fill
@@ -286,36 +292,34 @@ def _kernels(jit):
                       ):  # pragma: no cover - compiled
         Bn, N, n, m = Bu.shape
         sparse = ptr.shape[0] > 0
-        SA, SB, P, H0, Hx, Y0, Yx, K, Quu, L = workspace(n, m, Bu)
-        S1, S0 = np.empty((n, n), Bu.dtype), np.empty((n, n), Bu.dtype)
-        s1, s0 = np.empty(n, Bu.dtype), np.empty(n, Bu.dtype)
+        work = workspace(n, m, Bu)
+        Sb, sb = np.empty((1, 2, n, n), Bu.dtype), np.empty((1, 2, n), Bu.dtype)  # t+1, t
+        no_defect = np.zeros((1, N, n), Bu.dtype)
         for b in range(Bn):
             bq, bf, br = min(b, Q.shape[0] - 1), min(b, Qf.shape[0] - 1), min(b, R.shape[0] - 1)
             per_step = R.shape[1] > 1
-            Qfb = Qf[bf]
+            j1 = N % 2  # S_t lives in Sb[0, t % 2]
             for i in range(n):
+                sb[0, j1, i] = qN[b, i]
                 for j in range(n):
-                    S1[i, j] = 0.5 * (Qfb[i, j] + Qfb[j, i])
-            s1[:] = qN[b]
+                    Sb[0, j1, i, j] = 0.5 * (Qf[bf, i, j] + Qf[bf, j, i])
             good, d1, d2 = True, 0.0, 0.0
+            ba, bv = (0, b) if sparse else (b, 0)
             for t in range(N - 1, -1, -1):
-                Rt = R[br, t if per_step else 0]
-                good, e1, e2 = riccati_step(S1, s1, A[0, 0] if sparse else A[b, t], ptr, row,
-                                            Av[b, t] if sparse else Av[0, 0], Bu[b, t], Q[bq],
-                                            Rt, q[b, t], r[b, t], mu[b], SA, SB, P, H0, Hx, Y0,
-                                            Yx, K, Quu, L, S0, s0, G[b, t])
+                j1, j0, tr = (t + 1) % 2, t % 2, t if per_step else 0
+                good, e1, e2 = riccati_step(Sb, sb, 0, j1, j0, no_defect, 0, A, ba, ptr, row,
+                                            Av, bv, Bu, b, t, Q, bq, R, br, tr, q, r, mu[b],
+                                            work, G)
                 if not good:
                     break
                 d1 += e1
                 d2 += e2
-                S1, S0 = S0, S1
-                s1, s0 = s0, s1
             if good:
                 d12[b, 0], d12[b, 1] = d1, d2
                 pd[b] = True
                 finite[b] = np.isfinite(G[b]).all() and np.isfinite(d1 + d2)
             else:  # not positive definite: zero gains (NaN where Q_uu itself was not finite)
-                fill = 0.0 if np.isfinite(SB).all() and np.isfinite(Rt).all() else np.nan
+                fill = 0.0 if np.isfinite(work[2]).all() and np.isfinite(R[br]).all() else np.nan
                 G[b] = fill
                 d12[b] = fill
                 pd[b] = False
