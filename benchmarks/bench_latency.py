@@ -8,10 +8,12 @@ Cases (float64, ``ILQR(tol=1e-10, line_search=True)``, from zero controls unless
                   with the plan shifted by one step (the time-parallel modes also with its
                   states, ``solve(..., X0=...)``, as ``ti.MPC`` does)
   fom101          the n = 101 Burgers model itself, N = 500, backward Euler, batch 1
-Modes: sequential, time-parallel (``TimeParallel()``: on a CPU with numba its LQ
-subproblems by the compiled Riccati recursion) and time-parallel-scan (``lq_method="scan"``,
-the associative scans).  Each cell: one warm-up solve, then the median of ``--repeats``
-timed solves (one only when a solve takes longer than ``--long-seconds``).  ``--lq`` prints
+Modes: sequential (on a CPU with numba its backward pass compiled, ``ILQR(backward="auto")``),
+sequential-torch (``backward="torch"``: the batched torch sweep), time-parallel
+(``TimeParallel()``: on a CPU with numba its LQ subproblems by the compiled Riccati
+recursion) and time-parallel-scan (``lq_method="scan"``, the associative scans).  Each
+cell: one warm-up solve, then the median of ``--repeats`` timed solves (one only when a
+solve takes longer than ``--long-seconds``).  ``--lq`` prints
 instead the LQ subproblem alone, ``solve_lq`` compiled against scanned, over state sizes.
 Run with OMP_NUM_THREADS=1 on a quiet machine:
 
@@ -34,8 +36,10 @@ import torch_ilqr as ti
 from torch_ilqr.parallel_lqr import solve_lq
 
 CASES = ("pendulum", "pendulum_b1024", "rom5", "mpc_rom5", "fom101")
-MODES = {"sequential": False, "time-parallel": ti.TimeParallel(),
-         "time-parallel-scan": ti.TimeParallel(lq_method="scan")}
+MODES = {"sequential": {"time_parallel": False},
+         "sequential-torch": {"time_parallel": False, "backward": "torch"},
+         "time-parallel": {"time_parallel": ti.TimeParallel()},
+         "time-parallel-scan": {"time_parallel": ti.TimeParallel(lq_method="scan")}}
 LQ_SIZES = ((1, 500, 2, 1), (1, 500, 5, 1), (1, 500, 16, 2), (1, 500, 32, 4), (1, 500, 101, 12),
             (64, 100, 2, 1), (64, 100, 5, 1), (64, 100, 16, 2))
 
@@ -71,10 +75,10 @@ def case(name: str, device: str):
     return (p.dynamics.to(device), p.cost.to(device), x0.to(device), U0.to(device), batch, X0)
 
 
-def measure(name: str, parallel, repeats: int, long_seconds: float, device: str) -> dict:
+def measure(name: str, options: dict, repeats: int, long_seconds: float, device: str) -> dict:
     dyn, cost, x0, U0, batch, X0 = case(name, device)
-    solver = ti.ILQR(dyn, cost, tol=1e-10, line_search=True, time_parallel=parallel)
-    warm = {} if parallel is False or X0 is None else {"X0": X0}
+    solver = ti.ILQR(dyn, cost, tol=1e-10, line_search=True, **options)
+    warm = {} if options["time_parallel"] is False or X0 is None else {"X0": X0}
 
     def run():
         t = time.perf_counter()

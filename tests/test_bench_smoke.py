@@ -14,9 +14,9 @@ def test_quick_benchmark_table(tmp_path, capsys):
     out = tmp_path / "table.md"
     rows = bench_solvers.main(["--quick", "--in-process", "--repeats", "1",
                                "--solvers", "torch_ilqr", "torch_ilqr_thesis",
-                               "torch_ilqr_parallel",
+                               "torch_ilqr_parallel", "torch_ilqr_torch_backward",
                                "--problems", "pendulum", "burgers5", "--markdown", str(out)])
-    assert len(rows) == 12  # 2 problems x batches (1, 4) x 3 solvers
+    assert len(rows) == 16  # 2 problems x batches (1, 4) x 4 solvers
     for r in rows:
         assert math.isfinite(float(r["J"].mean())) and r["gap"] < 1e-8, r
         assert "MODEL MISMATCH" not in r["notes"]

@@ -19,6 +19,8 @@ SOLVERS: dict[str, tuple[str, dict]] = {
     "torch_ilqr_thesis": ("benchmarks.solvers.torch_ilqr_solver", {"line_search": False}),
     "torch_ilqr_parallel": ("benchmarks.solvers.torch_ilqr_solver",
                             {"line_search": True, "time_parallel": True}),
+    "torch_ilqr_torch_backward": ("benchmarks.solvers.torch_ilqr_solver",
+                                  {"line_search": True, "backward": "torch"}),
     "mpc.pytorch": ("benchmarks.solvers.mpc_solver", {}),
     "crocoddyl": ("benchmarks.solvers.crocoddyl_solver", {}),
 }

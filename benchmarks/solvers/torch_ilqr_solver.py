@@ -5,7 +5,9 @@ Dynamics: ``ti.discretize(system, dt, "euler")`` of ``InvertedPendulum`` or
 ``QuadraticCost(Q, R, Qf)`` with the problem's matrices as they are (same convention).
 Options: tol (relative cost change, default 1e-10), max_iter (1000), line_search,
 device ("cpu"/"cuda"), memory_budget (bytes; chunked solves), time_parallel (multiple
-shooting with associative scans, ``torch_ilqr_parallel``).
+shooting with associative scans, ``torch_ilqr_parallel``), backward ("auto": the compiled
+backward pass on a CPU with numba; "torch": the batched torch sweep,
+``torch_ilqr_torch_backward``).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ def build(problem: Problem, device: str = "cpu"):
 class TorchILQR(Runner):
     def __init__(self, problem: Problem, x0: np.ndarray, *, line_search: bool, tol: float = 1e-10,
                  max_iter: int = 1000, device: str = "cpu", memory_budget: float | None = None,
-                 time_parallel: bool = False):
+                 time_parallel: bool = False, backward: str = "auto"):
         import torch
 
         import torch_ilqr as ti
@@ -61,6 +63,7 @@ class TorchILQR(Runner):
         self.line_search, self.tol, self.max_iter = line_search, tol, max_iter
         self.memory_budget = memory_budget
         self.time_parallel = time_parallel
+        self.backward = backward
 
     def settings(self) -> str:
         return (f"ILQR(tol={self.tol:g} rel. cost change, max_iter={self.max_iter}, "
@@ -68,6 +71,7 @@ class TorchILQR(Runner):
                 + ("" if self.memory_budget is None
                    else f", memory_budget={self.memory_budget / 2**30:g} GiB")
                 + (", time_parallel=True" if self.time_parallel else "")
+                + ("" if self.backward == "auto" else f", backward={self.backward!r}")
                 + f"), analytic Jacobians, {self.device}")
 
     def solve(self, max_iter: int | None = None) -> Outcome:
@@ -78,7 +82,7 @@ class TorchILQR(Runner):
         solver = self.ti.ILQR(self.dyn, self.cost, tol=self.tol,
                               max_iter=max_iter or self.max_iter, line_search=self.line_search,
                               memory_budget=self.memory_budget,
-                              time_parallel=self.time_parallel)
+                              time_parallel=self.time_parallel, backward=self.backward)
         res = solver.solve(self.x0, self.U0)
         if cuda:
             torch.cuda.synchronize()
