@@ -14,11 +14,13 @@ sequential-torch (``backward="torch"``: the batched torch sweep), time-parallel
 recursion) and time-parallel-scan (``lq_method="scan"``, the associative scans).  Each
 cell: one warm-up solve, then the median of ``--repeats`` timed solves (one only when a
 solve takes longer than ``--long-seconds``).  ``--lq`` prints
-instead the LQ subproblem alone, ``solve_lq`` compiled against scanned, over state sizes.
+instead the LQ subproblem alone, ``solve_lq`` compiled against scanned, over state sizes;
+``--backward`` the sequential backward pass alone, compiled (dense and CSC) against torch.
 Run with OMP_NUM_THREADS=1 on a quiet machine:
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py --lq
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py --backward
     python benchmarks/bench_latency.py --cases pendulum rom5 --device cuda
 """
 
@@ -33,6 +35,7 @@ import time
 import torch
 
 import torch_ilqr as ti
+from torch_ilqr.lqr import backward_pass
 from torch_ilqr.parallel_lqr import solve_lq
 
 CASES = ("pendulum", "pendulum_b1024", "rom5", "mpc_rom5", "fom101")
@@ -40,6 +43,8 @@ MODES = {"sequential": {"time_parallel": False},
          "sequential-torch": {"time_parallel": False, "backward": "torch"},
          "time-parallel": {"time_parallel": ti.TimeParallel()},
          "time-parallel-scan": {"time_parallel": ti.TimeParallel(lq_method="scan")}}
+BACKWARD_SIZES = ((1, 100, 2, 1), (1, 500, 5, 1), (1, 500, 20, 2), (1, 500, 101, 5),
+                  (64, 100, 2, 1), (16, 100, 101, 5))
 LQ_SIZES = ((1, 500, 2, 1), (1, 500, 5, 1), (1, 500, 16, 2), (1, 500, 32, 4), (1, 500, 101, 12),
             (64, 100, 2, 1), (64, 100, 5, 1), (64, 100, 16, 2))
 
@@ -99,6 +104,17 @@ def _fmt(t: float) -> str:
     return f"{t * 1e3:.3g} ms" if t < 1 else f"{t:.2f} s"
 
 
+def _median_time(repeats: int, fn, *args, **kwargs) -> float:
+    """Median wall time of ``repeats`` calls of fn(*args, **kwargs) after one warm-up call."""
+    fn(*args, **kwargs)
+    runs = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn(*args, **kwargs)
+        runs.append(time.perf_counter() - t)
+    return statistics.median(runs)
+
+
 def lq_table(repeats: int) -> None:
     """The LQ subproblem with defects alone (random data), compiled against scanned."""
     print("| members | N | n | m | compiled | scan | scan / compiled |")
@@ -110,17 +126,34 @@ def lq_table(repeats: int) -> None:
                 generator=g), torch.randn(Bn, N, n, generator=g), Q, R, Q,
                 torch.randn(Bn, N, n, generator=g), torch.randn(Bn, N, m, generator=g),
                 torch.randn(Bn, n, generator=g))
-        times = {}
-        for method in ("compiled", "scan"):
-            solve_lq(*args, method=method)
-            runs = []
-            for _ in range(repeats):
-                t = time.perf_counter()
-                solve_lq(*args, method=method)
-                runs.append(time.perf_counter() - t)
-            times[method] = statistics.median(runs)
+        times = {method: _median_time(repeats, solve_lq, *args, method=method)
+                 for method in ("compiled", "scan")}
         print(f"| {Bn} | {N} | {n} | {m} | {_fmt(times['compiled'])} | {_fmt(times['scan'])} | "
               f"{times['scan'] / times['compiled']:.1f} |", flush=True)
+
+
+def backward_table(repeats: int) -> None:
+    """iLQR's backward pass alone (random data): the compiled sweep, dense and with A's
+    nonzeros in CSC form (a periodic tridiagonal A, as burgers101's), against the torch sweep."""
+    print("| members | N | n | m | A | torch | compiled | torch / compiled |")
+    print("|---|---|---|---|---|---|---|---|")
+    g = torch.Generator().manual_seed(0)
+    for Bn, N, n, m in BACKWARD_SIZES:
+        for structure in ("dense", "tridiagonal") if n >= 12 else ("dense",):
+            A = torch.randn(Bn, N, n, n, generator=g) / n ** 0.5
+            if structure == "tridiagonal":
+                i = torch.arange(n)
+                band = (i[:, None] - i[None, :]).remainder(n)
+                A = A * ((band <= 1) | (band == n - 1))
+            Bu, X = torch.randn(Bn, N, n, m, generator=g), torch.randn(Bn, N + 1, n, generator=g)
+            U = torch.randn(Bn, N, m, generator=g)
+            cost = ti.QuadraticCost(torch.eye(n), torch.eye(m), torch.eye(n))
+            times = {method: _median_time(repeats, backward_pass, A, Bu, X, U, cost,
+                                          method=method)
+                     for method in ("torch", "compiled")}
+            print(f"| {Bn} | {N} | {n} | {m} | {structure} | {_fmt(times['torch'])} | "
+                  f"{_fmt(times['compiled'])} | {times['torch'] / times['compiled']:.1f} |",
+                  flush=True)
 
 
 def main(argv=None) -> list[dict]:
@@ -131,13 +164,15 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--long-seconds", type=float, default=20.0)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--lq", action="store_true", help="the LQ subproblem alone, by size")
+    ap.add_argument("--backward", action="store_true",
+                    help="the sequential backward pass alone, compiled vs torch, by size")
     args = ap.parse_args(argv)
     torch.set_default_dtype(torch.float64)
     load = " ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"{os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} "
           f"intra-op threads, device {args.device}; load average at the start {load}\n")
-    if args.lq:
-        lq_table(args.repeats)
+    if args.lq or args.backward:
+        (lq_table if args.lq else backward_table)(args.repeats)
         return []
     print("| case | mode | iterations | cost | rel. gap to sequential | status | time per "
           "problem |")

@@ -66,10 +66,16 @@ def test_compiled_backward_equals_the_torch_sweep(Bn, N, n, m, per_member, shift
 @pytest.mark.parametrize("n,m", [(12, 1), (20, 3), (40, 2)])
 def test_sparse_jacobians_give_the_dense_sweep(n, m):
     """A with ~10 % nonzeros: the CSC products give the dense result (1e-10), from a pattern
-    found in A's values and from one handed over (``Jacobians(None, Bu, sparse)``)."""
+    handed over (``Jacobians(None, Bu, sparse)``) and, from n = SPARSE_MIN_N, from one found
+    in A's values."""
     A, Bu, X, U, cost = _problem(2, 30, n, m, True, seed=n, density=0.1)
-    pattern = compiled_lq.column_pattern(A)
-    assert pattern is not None and pattern.nnz <= 0.1 * n * n + 3 * n
+    pattern = ColumnPattern(A.ne(0).flatten(0, 1).any(0))
+    found = compiled_lq.column_pattern(A)
+    if n < compiled_lq.SPARSE_MIN_N:
+        assert found is None
+    else:
+        assert torch.equal(found.rows, pattern.rows) and torch.equal(found.ptr, pattern.ptr)
+    assert pattern.nnz <= 0.1 * n * n + 3 * n
     want = _backward(Jacobians(A, Bu), X, U, cost, None, method="torch")
     _assert_same(_backward(Jacobians(A, Bu), X, U, cost, None, method="compiled"), want)
     sparse = Jacobians(None, Bu, (pattern, pattern.gather(A)))
@@ -82,10 +88,10 @@ def test_sparse_jacobians_give_the_dense_sweep(n, m):
 
 
 def test_column_pattern_declines_dense_or_small_jacobians():
-    A, *_ = _problem(1, 3, 20, 1, False, density=0.5)
+    A, *_ = _problem(1, 3, 40, 1, False, density=0.5)
     assert compiled_lq.column_pattern(A) is None  # 50 % nonzeros
-    A, *_ = _problem(1, 3, 8, 1, False, density=0.05)
-    assert compiled_lq.column_pattern(A) is None  # n < BLAS_MIN_N: loops over dense A win
+    A, *_ = _problem(1, 3, 20, 1, False, density=0.05)
+    assert compiled_lq.column_pattern(A) is None  # n < SPARSE_MIN_N: dense products as fast
 
 
 def test_column_pattern_order_and_diagonal():

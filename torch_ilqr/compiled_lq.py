@@ -410,23 +410,27 @@ def linear_recursion(M: Tensor, c: Tensor, z0: Tensor) -> Tensor:
     return torch.from_numpy(Z)
 
 
-# Jacobians A_k with at most this fraction of nonzeros (union over members and steps) and at
-# least BLAS_MIN_N states go to ``riccati_backward`` in CSC form: its products then cost
-# O(n · nnz) per step instead of O(n³)
+# Dense Jacobians A_k with at most this fraction of nonzeros (union over members and steps)
+# and at least SPARSE_MIN_N states go to ``riccati_backward`` in CSC form: its products then
+# cost O(n · nnz) per step instead of O(n³).  (A periodic tridiagonal A, N = 500: equal times
+# at n = 16-32, 2x faster at n = 64, 2.8x at n = 101; below 32 finding the pattern in A's
+# values costs more than it saves.)  Models that know their pattern hand it over at any n.
 SPARSE_JACOBIAN_MAX_DENSITY = 0.25
+SPARSE_MIN_N = 32
 
 
 def column_pattern(A: Tensor) -> ColumnPattern | None:
     """The nonzeros of A (B, N, n, n), the union over members and steps and the diagonal, as a
-    ``ColumnPattern``; None when n < BLAS_MIN_N or more than SPARSE_JACOBIAN_MAX_DENSITY of the
-    entries are nonzero."""
+    ``ColumnPattern``; None when n < SPARSE_MIN_N or more than SPARSE_JACOBIAN_MAX_DENSITY of
+    the entries are nonzero."""
     n = A.shape[-1]
-    if n < BLAS_MIN_N:
+    limit = SPARSE_JACOBIAN_MAX_DENSITY * n * n
+    # the union has at least the first step's nonzeros: an O(n²) test rejects dense Jacobians
+    # before the pass over all of A (20 ms at n = 101, N = 500)
+    if n < SPARSE_MIN_N or A.numel() == 0 or int(A[(0,) * (A.ndim - 2)].count_nonzero()) > limit:
         return None
     mask = A.ne(0).flatten(0, -3).any(0)  # (n, n)
-    if int(mask.sum()) > SPARSE_JACOBIAN_MAX_DENSITY * n * n:
-        return None
-    return ColumnPattern(mask)
+    return None if int(mask.sum()) > limit else ColumnPattern(mask)
 
 
 def riccati_backward(A, Bu, Q, R, Qf, q, r, qN, mu=None, pattern=None):
