@@ -112,6 +112,13 @@ class ILQR(nn.Module):
     U0 must satisfy the bounds (a feasible start).  No bounds: the unbounded code path.
     With ``time_parallel=True`` the bounds are handled by active-set LQ steps
     (``torch_ilqr.parallel_box``), the line search projecting onto the box.
+
+    ``backward`` (the sequential mode's backward pass): "auto" (default) compiles it
+    (``compiled_lq.riccati_backward``, one loop per member; numba installed) for an unbounded
+    ``QuadraticCost`` on CPU tensors without grad, with A_k in CSC form where the dynamics
+    give a sparsity pattern (``DiscreteDynamics.sparse_linearize``) or A's values show one,
+    and runs the batched torch sweep otherwise; "torch" always the torch sweep; "compiled"
+    insists (a ValueError says why where it cannot run).  Same gains to rounding.
     """
 
     def __init__(
