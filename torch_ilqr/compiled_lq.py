@@ -34,9 +34,13 @@ BLAS_MIN_N = 12
 
 @_numba.kernels
 def _kernels(jit):
+    # The helpers the kernels call are module globals, not closure variables: numba keys its
+    # disk cache on the pickled closure cells, and a dispatcher pickles differently in every
+    # process, so a kernel with helper cells would recompile (~10 s) in each one.
+    global _sparse_tmul, _riccati_step, _workspace
 
     @_numba.inlined()
-    def sparse_tmul(ptr, row, Av, X, out):  # pragma: no cover - compiled
+    def _sparse_tmul(ptr, row, Av, X, out):  # pragma: no cover - compiled
         # out = Aᵀ X for A (n, n) in CSC form, X (n, p): row j of out from column j of A
         for j in range(ptr.shape[0] - 1):
             out[j] = 0.0
@@ -46,7 +50,7 @@ def _kernels(jit):
                     out[j, i] += v * X[rp, i]
 
     @_numba.inlined()
-    def riccati_step(S, s, iS, j1, j0, d, bd, A, ba, ptr, row, Av, bv, Bu, b, t, Q, bq, R, br, tr,
+    def _riccati_step(S, s, iS, j1, j0, d, bd, A, ba, ptr, row, Av, bv, Bu, b, t, Q, bq, R, br, tr,
                      q, r, shift, work, G):  # pragma: no cover - compiled
         # One step from (S1, s1) = (S[iS, j1], s[iS, j1]) with the defect d[bd, t]: the
         # gains G[b, t] = [k | K] and S0 = S[iS, j0] = sym(Q + AᵀSA + Q_uxᵀK), s0 = q + Aᵀw +
@@ -59,7 +63,7 @@ def _kernels(jit):
         # views, come in: at small n a view per argument costs as much as the arithmetic.
         # Returns (Q_uu + shift positive definite, kᵀQ_u, kᵀQ_uu k).
         # (CPython passes more than 30 arguments as a tuple, which numba cannot inline: the
-        # buffers come as one tuple, ``workspace``)
+        # buffers come as one tuple, ``_workspace``)
         w, SA, SB, P, H, Hx, K, L, Quu = work
         S1, At, Bt, Gt = S[iS, j1], A[ba, t], Bu[b, t], G[b, t]
         n, m = Bt.shape
@@ -67,7 +71,7 @@ def _kernels(jit):
         sparse = ptr.shape[0] > 0
         Avt = Av[bv, t] if sparse else Av[0, 0]
         if sparse:  # P = Aᵀ S (S symmetric), then SA = Pᵀ
-            sparse_tmul(ptr, row, Avt, S1, P)
+            _sparse_tmul(ptr, row, Avt, S1, P)
             SA[:] = P.T
         elif blas:
             np.dot(S1, At, SA)
@@ -170,7 +174,7 @@ def _kernels(jit):
                 Hx[:] = H[:, 1:]
         # S_t = sym(Q + AᵀSA + Q_uxᵀ K),  s_t = q + Aᵀ(s + S d) + Q_uxᵀ k
         if sparse:
-            sparse_tmul(ptr, row, Avt, SA, P)
+            _sparse_tmul(ptr, row, Avt, SA, P)
             for j in range(n):
                 acc = 0.0
                 for p in range(ptr[j], ptr[j + 1]):
@@ -210,8 +214,8 @@ def _kernels(jit):
         return True, d1, d2
 
     @jit
-    def workspace(n, m, like):  # pragma: no cover - compiled
-        # w, SA, SB, P, H, Hx, K, L, Quu of ``riccati_step``
+    def _workspace(n, m, like):  # pragma: no cover - compiled
+        # w, SA, SB, P, H, Hx, K, L, Quu of ``_riccati_step``
         dt = like.dtype
         return (np.empty(n, dt), np.empty((n, n), dt), np.empty((n, m), dt),
                 np.empty((n, n), dt), np.empty((m, 1 + n), dt), np.empty((m, n), dt),
@@ -220,7 +224,7 @@ def _kernels(jit):
     @jit
     def lq_sweep(A, Bu, d, Q, R, Qf, q, r, qN, Rm, S, s, G, dX, dU, ok, model):  # pragma: no cover
         Bn, N, n, m = Bu.shape
-        work = workspace(n, m, A)
+        work = _workspace(n, m, A)
         dense, no_values = np.empty(0, np.int64), np.empty((1, 1, 0), A.dtype)
         for b in range(Bn):
             bq, bf, br = min(b, Q.shape[0] - 1), min(b, Qf.shape[0] - 1), min(b, R.shape[0] - 1)
@@ -230,7 +234,7 @@ def _kernels(jit):
             good = True
             for t in range(N - 1, -1, -1):
                 tr = t if per_step else 0
-                good, _, _ = riccati_step(S, s, b, t + 1, t, d, b, A, b, dense, dense,
+                good, _, _ = _riccati_step(S, s, b, t + 1, t, d, b, A, b, dense, dense,
                                           no_values, 0, Bu, b, t, Q, bq, R, br, tr, q, r, 0.0,
                                           work, G)
                 if not good:
@@ -292,7 +296,7 @@ def _kernels(jit):
                       ):  # pragma: no cover - compiled
         Bn, N, n, m = Bu.shape
         sparse = ptr.shape[0] > 0
-        work = workspace(n, m, Bu)
+        work = _workspace(n, m, Bu)
         Sb, sb = np.empty((1, 2, n, n), Bu.dtype), np.empty((1, 2, n), Bu.dtype)  # t+1, t
         no_defect = np.zeros((1, N, n), Bu.dtype)
         for b in range(Bn):
@@ -307,7 +311,7 @@ def _kernels(jit):
             ba, bv = (0, b) if sparse else (b, 0)
             for t in range(N - 1, -1, -1):
                 j1, j0, tr = (t + 1) % 2, t % 2, t if per_step else 0
-                good, e1, e2 = riccati_step(Sb, sb, 0, j1, j0, no_defect, 0, A, ba, ptr, row,
+                good, e1, e2 = _riccati_step(Sb, sb, 0, j1, j0, no_defect, 0, A, ba, ptr, row,
                                             Av, bv, Bu, b, t, Q, bq, R, br, tr, q, r, mu[b],
                                             work, G)
                 if not good:
