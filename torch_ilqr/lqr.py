@@ -325,12 +325,14 @@ def _compiled_backward(F: Jacobians, X, U, cost, mu, box, required: bool):
             raise ValueError(f'backward="compiled" solves the unbounded LQ step of a '
                              f"QuadraticCost; it does not support {unsupported}")
         return None
-    qx, ru, sN = cost.gradients(X, U)
     Q, Qf = to_dense(cost.Q), to_dense(cost.Qf)
     A = F.sparse[1] if F.sparse is not None else F.A
-    mu_t = () if mu is None else (mu,)
-    if not compiled_lq.chosen("compiled" if required else "auto", A, F.Bu, Q, cost.R, Qf, qx,
-                              ru, sN, *mu_t):
+    method = "compiled" if required else "auto"
+    inputs = (A, F.Bu, X, U, Q, cost.R, Qf) + (() if mu is None else (mu,))
+    if not compiled_lq.chosen(method, *inputs):  # (before the gradients: a GPU solve's path)
+        return None
+    qx, ru, sN = cost.gradients(X, U)
+    if not compiled_lq.chosen(method, qx, ru, sN):  # a target that requires grad
         return None
     pattern = None
     if F.sparse is not None:

@@ -307,7 +307,7 @@ class QuadraticSystem(ControlSystem):
         if entries is None:
             return None
         rows, cols, vals = entries
-        key = (self.A.data_ptr(), self.A._version, rows.data_ptr())
+        key = tuple((b.data_ptr(), b._version) for b in (self.A, *self.G.buffers()))
         cached = getattr(self, "_pattern_cache", None)
         if cached is None or cached[0] != key:
             mask = self.A != 0
