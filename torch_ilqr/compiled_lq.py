@@ -1,21 +1,25 @@
-"""Compiled (numba) sequential solves for the time-parallel mode on a CPU: the LQ subproblem
-with defects by the Riccati recursion, and linear recursions z_{t+1} = M_t z_t + c_t.
+"""Compiled (numba) sequential solves on a CPU: the LQ subproblem with defects by the Riccati
+recursion (the time-parallel mode), iLQR's backward pass (the sequential mode, A_k dense or
+in CSC form), and linear recursions z_{t+1} = M_t z_t + c_t.
 
 On a CPU the scans' O(log N) depth buys nothing: every combine (an n × n inverse and ~10
 products, 34 torch calls) costs its dispatch at small n, and the scan does several times the
 recursion's flops at any n.  The O(N) recursion as one compiled loop over (member, step) does
-the same solve 7-27x faster at n = 2 to 101 (``benchmarks/bench_latency.py --lq``); from
-n = BLAS_MIN_N its n³ and n²m products per step call BLAS (SciPy's, through ``np.dot``: its
-threads follow OPENBLAS_NUM_THREADS / threadpoolctl).  Its forward sweep also returns the
-step's model (``parallel_lqr.step_model``).  ``parallel_lqr.solve_lq`` and
-``scan.affine_scan`` use these kernels under ``method="auto"`` for CPU tensors that do not
+the same solve 7-27x faster at n = 2 to 101 (``benchmarks/bench_latency.py --lq``), and
+iLQR's backward pass 1.6-35x faster than the batched torch sweep (``--backward``); from
+n = BLAS_MIN_N the dense n³ and n²m products per step call BLAS (SciPy's, through
+``np.dot``: its threads follow OPENBLAS_NUM_THREADS / threadpoolctl), with sparse Jacobians
+the A products run over A's nonzeros, O(n · nnz).  Both kernels share one step
+(``_riccati_step``).  The LQ kernel's forward sweep also returns the step's model
+(``parallel_lqr.step_model``).  ``parallel_lqr.solve_lq``, ``scan.affine_scan`` and
+``lqr._backward`` use these kernels under ``method="auto"`` for CPU tensors that do not
 require grad, when numba is installed (``pip install torch-ilqr[fast]``).
 
 Problem and shapes as ``torch_ilqr.parallel_lqr`` (half-cost convention):
   A (B, N, n, n), Bu (B, N, n, m), d, q (B, N, n), r (B, N, m), q_N (B, n);
   Q, Q_f (n, n) or (B, n, n); R (m, m), (B, m, m) or (B, N, m, m).
-The loops are single-threaded; compiled on first use per dtype (~2 s), cached on disk where
-numba can write.
+The loops are single-threaded; compiled on first use per dtype (~10 s for the first kernel,
+~7 s for the next), cached on disk where numba can write (then ~0.3 s to load).
 """
 
 from __future__ import annotations
