@@ -7,6 +7,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+BLOWUP_MARK_HEIGHT = 0.94  # axes fraction: inside the frame, clear of the title
+
 
 def _axes(ax=None, figsize=(6.0, 4.0)):
     import matplotlib
@@ -80,19 +82,23 @@ def plot_errors_by_order(errors: Mapping[str, Mapping[int, float]], *,
                          title: str = "Open-loop output error", ax=None):
     """Fig. 4.4: ||y − y_r|| / ||y|| against ROM order, one line per method.
 
-    An infinite error (the ROM blew up) is drawn as an x on the top edge.
+    An infinite error (the ROM blew up) has no value: the line breaks there, and the order
+    is marked by an x near the top edge, inside the axes.
     """
     fig, ax = _axes(ax)
+    ax.set_yscale("log")
     for i, (name, by_order) in enumerate(errors.items()):
         pairs = sorted((int(k), float(v)) for k, v in by_order.items())
-        done = [(r, e) for r, e in pairs if np.isfinite(e)]
-        if done:
-            ax.semilogy(*zip(*done, strict=True), "o-", color=f"C{i}", label=name)
+        if not pairs:
+            continue
+        orders = [r for r, _ in pairs]
+        values = [e if np.isfinite(e) else np.nan for _, e in pairs]  # NaN breaks the line
+        if any(np.isfinite(values)):
+            ax.plot(orders, values, "o-", color=f"C{i}", label=name)
         blown = [r for r, e in pairs if not np.isfinite(e)]
         if blown:
-            ax.plot(blown, [1.0] * len(blown), "x", ms=9, color=f"C{i}",
-                    transform=ax.get_xaxis_transform(), clip_on=False,
-                    label=f"{name}: ROM blew up")
+            ax.plot(blown, [BLOWUP_MARK_HEIGHT] * len(blown), "x", ms=9, color=f"C{i}",
+                    transform=ax.get_xaxis_transform(), label=f"{name}: ROM blew up")
     ax.set_xlabel("ROM order r")
     _integer_ticks(ax.xaxis)
     ax.set_ylabel("||y − y_r|| / ||y||")

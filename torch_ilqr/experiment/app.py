@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
+from torch_ilqr.experiment.builders import ConfigError
 from torch_ilqr.experiment.config import register_configs
 from torch_ilqr.experiment.outputs import save_results
 from torch_ilqr.experiment.summarize import job_status
@@ -58,6 +59,10 @@ def run_job(cfg: DictConfig, run: Callable[[DictConfig, Path], dict]) -> dict:
         return done
     try:
         return run(cfg, out_dir)
+    except ConfigError as exc:
+        save_results(out_dir, {"status": "failed", "error": f"invalid config: {exc}"})
+        log.error("invalid config: %s", exc)
+        raise SystemExit(f"invalid config: {exc}") from None
     except Exception as exc:
         save_results(out_dir, {"status": "failed", "error": f"{type(exc).__name__}: {exc}",
                                "traceback": traceback.format_exc()})

@@ -29,8 +29,25 @@ def build_problem(system_cfg: DictConfig, dtype: torch.dtype) -> ti.problems.Pro
     kwargs = OmegaConf.to_container(system_cfg, resolve=True)
     name = kwargs.pop("name")
     if name not in FACTORIES:
-        raise ValueError(f"system.name must be one of {sorted(FACTORIES)}, got {name!r}")
-    return FACTORIES[name](dtype=dtype, **kwargs)
+        raise ConfigError(f"system.name must be one of {sorted(FACTORIES)}, got {name!r}")
+    try:
+        return FACTORIES[name](dtype=dtype, **kwargs)
+    except (ValueError, TypeError) as exc:
+        key = _named_key(str(exc), kwargs)
+        if key is None:
+            raise  # not a message about one of the config's values: keep the traceback
+        raise ConfigError(f"system.{exc}") from exc
+
+
+class ConfigError(ValueError):
+    """A config value an app cannot use; the message starts with its key (``system.n ...``).
+    ``run_job`` reports it in one line, without a traceback."""
+
+
+def _named_key(message: str, kwargs: dict) -> str | None:
+    """The config key a factory's error message starts with ("n must be ..."), if any."""
+    head = message.split(" ", 1)[0].strip("`'\"")
+    return head if head in kwargs else None
 
 
 class ThesisLinearization(ti.DiscreteDynamics):

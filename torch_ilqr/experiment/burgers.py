@@ -23,7 +23,13 @@ from torch_ilqr.experiment.builders import (
     rom_batch,
     solve,
 )
-from torch_ilqr.experiment.outputs import Outputs, cached, timed
+from torch_ilqr.experiment.outputs import (
+    Outputs,
+    cached,
+    library_fingerprint,
+    solver_options,
+    timed,
+)
 from torch_ilqr.experiment.reproduction import reproduction_table
 
 
@@ -173,10 +179,12 @@ def closed_loop(cfg: DictConfig, out: Outputs, problem, tag: str = "closed_loop"
 
 def fom_baseline(cfg: DictConfig, out: Outputs, problem, tag: str):
     """iLQR on the FOM from zero controls: (its results entry, X (N+1, n), U (N, m)), read
-    from the on-disk cache when the same problem and solver settings ran before."""
+    from the on-disk cache when the same problem, solver options and library code ran before
+    (the key holds every option of the solver built and a digest of the library's sources)."""
+    fom = make_solver(problem, cfg.solver, out.solver_logger(f"{tag}/fom_ilqr/cost"),
+                      max_iter=cfg.closed_loop.fom_max_iter)
+
     def compute():
-        fom = make_solver(problem, cfg.solver, out.solver_logger(f"{tag}/fom_ilqr/cost"),
-                          max_iter=cfg.closed_loop.fom_max_iter)
         res = fom.solve(problem.x0, problem.zero_controls())
         entry = {"cost": float(res.cost), "iterations": int(res.iterations),
                  "converged": bool(res.converged), "wall_time_s": res.wall_time,
@@ -186,8 +194,8 @@ def fom_baseline(cfg: DictConfig, out: Outputs, problem, tag: str):
     if not cfg.closed_loop.fom_cache:
         return compute()
     key = {"system": OmegaConf.to_container(cfg.system, resolve=True), "dtype": cfg.dtype,
-           "max_iter": cfg.closed_loop.fom_max_iter,
-           **{k: cfg.solver[k] for k in ("tol", "line_search", "regularization", "linearization")}}
+           "linearization": cfg.solver.linearization, "solver": solver_options(fom),
+           "library": library_fingerprint()}
     return cached(cfg.closed_loop.fom_cache_dir, "fom_ilqr", key, compute)
 
 

@@ -4,6 +4,7 @@ scalars, and the hparams with the final metrics."""
 from __future__ import annotations
 
 import fcntl
+import functools
 import hashlib
 import io
 import json
@@ -90,6 +91,42 @@ def cached(cache_dir: str, name: str, key: dict, compute: Callable[[], tuple]) -
         atomic_write(path, buffer.getvalue())
     log.info("%s: written to the cache %s", name, path)
     return value
+
+
+# the solver's attributes that change its answer or its timings (a cache key holds them all)
+SOLVER_OPTIONS = ("tol", "max_iter", "line_search", "regularization", "alphas", "armijo",
+                  "reg_factor", "reg_min", "reg_max", "time_parallel", "bounds", "backward",
+                  "memory_budget")
+
+
+def solver_options(solver) -> dict:
+    """Every answer-changing option of a ``ti.ILQR`` as JSON-ready values (tensors as lists,
+    option objects by their repr)."""
+    def plain(value):
+        if isinstance(value, torch.Tensor):
+            return value.tolist()
+        if isinstance(value, (tuple, list)):
+            return [plain(v) for v in value]
+        if value is None or isinstance(value, (bool, int, float, str)):
+            return value
+        return repr(value)
+    return {name: plain(getattr(solver, name)) for name in SOLVER_OPTIONS}
+
+
+@functools.cache
+def library_fingerprint() -> dict:
+    """The package version and a SHA-256 of the library's own sources (not the experiment
+    kit's): a cached result of older code is never reused."""
+    import torch_ilqr
+
+    root = Path(torch_ilqr.__file__).parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        if "experiment" in path.relative_to(root).parts:
+            continue
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
+    return {"version": torch_ilqr.__version__, "sources": digest.hexdigest()[:20]}
 
 
 class Outputs:
