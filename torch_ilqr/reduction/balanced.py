@@ -42,6 +42,7 @@ from torch_ilqr.reduction.large_scale import (
     low_rank_lqg_balanced_truncation,
 )
 from torch_ilqr.reduction.projection import Projection, ReductionWarning
+from torch_ilqr.reduction.square_root import square_root_balance
 
 _EPS = np.finfo(np.float64).eps
 
@@ -133,18 +134,10 @@ def _balance(split: _Split, kind: str, factors: GramianFactors, rank_tol: float 
     rtol = n * _EPS if rank_tol is None else rank_tol
     if k < n:
         Rc, Lo = factors(split.As, split.Bs, split.Cs, rtol)
-        U, s, Yt = np.linalg.svd(Lo.T @ Rc, full_matrices=False)
     else:  # every mode is kept exactly
-        Rc = Lo = U = Yt = np.zeros((0, 0))
-        s = np.zeros(0)
-    q = int(np.count_nonzero(s > rtol * s[0])) if s.size else 0
-    if k + q == 0:
-        raise ValueError(
-            f"all {'Hankel singular' if kind == 'bt' else 'LQG characteristic'} values are zero:"
-            " the system has no controllable and observable part (is B or C zero?)"
-        )
-    scale = 1.0 / np.sqrt(s[:q])
-    right, left = split.lift((Rc @ Yt[:q].T) * scale, (Lo @ U[:, :q]) * scale)
+        Rc = Lo = np.zeros((0, 0))
+    V, W, s = square_root_balance(Rc, Lo, rank_tol=rtol, num_exact=k, kind=kind)
+    right, left = split.lift(V, W)
     right, left = np.hstack([split.Vu, right]), np.hstack([split.Wu, left])
     sv = np.zeros(n)
     sv[:k] = np.inf

@@ -41,6 +41,7 @@ from torch_ilqr.reduction.low_rank import (
     riccati_lr_radi,
 )
 from torch_ilqr.reduction.projection import Projection, ReductionWarning
+from torch_ilqr.reduction.square_root import square_root_balance
 
 _DENSE_EIG_BELOW = 100  # below this n, eigenvalues near 0 come from a dense QZ
 
@@ -169,20 +170,9 @@ def _solver_info(first, second) -> dict:
 
 def _square_root(Rc, Lo, E, exact_V, exact_W, kind, rank_tol, eigenvalues, info):
     """Projection from the factors; the exact block first (``exact_W^T E exact_V = I``)."""
-    if Rc.shape[1] and Lo.shape[1]:
-        U, s, Yt = np.linalg.svd(Lo.T @ np.asarray(E @ Rc), full_matrices=False)
-    else:  # B or C lies in the exactly kept subspace (or is zero)
-        U, s, Yt = np.zeros((Lo.shape[1], 0)), np.zeros(0), np.zeros((0, Rc.shape[1]))
-    q = int(np.count_nonzero(s > rank_tol * s[0])) if s.size and s[0] > 0 else 0
     k = exact_V.shape[1]
-    if k + q == 0:
-        raise ValueError(
-            f"all {'Hankel singular' if kind == 'bt' else 'LQG characteristic'} values are zero:"
-            " the system has no controllable and observable part (is B or C zero?)"
-        )
-    scale = 1.0 / np.sqrt(s[:q])
-    right = np.hstack([exact_V, (Rc @ Yt[:q].T) * scale])
-    left = np.hstack([exact_W, (Lo @ U[:, :q]) * scale])
+    V, W, s = square_root_balance(Rc, Lo, rank_tol=rank_tol, num_exact=k, kind=kind, E=E)
+    right, left = np.hstack([exact_V, V]), np.hstack([exact_W, W])
     sv = np.concatenate([np.full(k, np.inf), s])
     return Projection(
         right, left, sv, kind, num_exact=k, exact_eigenvalues=eigenvalues,
