@@ -1,4 +1,4 @@
-# Issue 16: BT, LQG-BT, POD, QB-BT, operator inference (and energy-preserving variants) for
+# BT, LQG-BT, POD, QB-BT, operator inference (and energy-preserving variants) for
 # r = 1..25 on the thesis's Burgers setup, all (method, order) ROMs solved as one batch.
 # Multirun over method x seed: -m rom_comparison.methods='[bt],[pod]' seed=0,1
 defaults:

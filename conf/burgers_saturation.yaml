@@ -1,4 +1,4 @@
-# Issue 15: the thesis's Burgers BT-ROM controller with saturated actuators |u_k| <= u_max,
+# The thesis's Burgers BT-ROM controller with saturated actuators |u_k| <= u_max,
 # u_max swept as fractions of the unbounded control's peak; FOM cost of each control
 # (python experiments/burgers_saturation.py).
 defaults:

@@ -1,4 +1,4 @@
-# Issue 12's large-scale study: one job = one mesh size n = system.n (N = 500, dt = 0.01).
+# The large-scale study: one job = one mesh size n = system.n (N = 500, dt = 0.01).
 # Per phase wall/CPU time and peak memory of: model build, BT and LQG-BT balancing, ROM build,
 # ROM iLQR (r = 5), and the FOM verification of the ROM control (open loop, ROM-gain feedback).
 #   python experiments/large_scale.py system.n=10000

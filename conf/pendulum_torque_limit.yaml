@@ -1,4 +1,4 @@
-# Issue 15: the pendulum swing-up with |u| <= u_max, which forces a pump-up (several swings)
+# The pendulum swing-up with |u| <= u_max, which forces a pump-up (several swings)
 # (python experiments/pendulum_torque_limit.py).  T = 5 s.
 defaults:
   - saturation_schema

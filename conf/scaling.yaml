@@ -1,4 +1,4 @@
-# Issue 7: time and memory of iLQR on the FOM vs reduce-then-solve (BT / LQG-BT + ROM iLQR),
+# Time and memory of iLQR on the FOM vs reduce-then-solve (BT / LQG-BT + ROM iLQR),
 # one point per job: python experiments/scaling.py [-m experiment=scaling_n|scaling_N|...]
 # The thesis's Burgers setup (Sec. 4.3) at n = 101, N = 500; one BLAS thread per process.
 defaults:

@@ -1,4 +1,4 @@
-"""Issue 16: BT, LQG-BT, POD, QB-BT and operator inference ROMs of Burgers side by side.
+"""BT, LQG-BT, POD, QB-BT and operator inference ROMs of Burgers side by side.
 
 python experiments/burgers_rom_comparison.py
 python experiments/burgers_rom_comparison.py -m rom_comparison.methods='[bt],[pod]' seed=0,1

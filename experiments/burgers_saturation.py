@@ -1,4 +1,4 @@
-"""Issue 15: the Burgers ROM controller with saturated actuators, swept over u_max.
+"""The Burgers ROM controller with saturated actuators, swept over u_max.
 
 python experiments/burgers_saturation.py
 """

@@ -1,4 +1,4 @@
-"""Issue 15: the pendulum swing-up under a torque limit (a pump-up).
+"""The pendulum swing-up under a torque limit (a pump-up).
 
 python experiments/pendulum_torque_limit.py
 """

@@ -1,4 +1,4 @@
-# The mesh-consistent Burgers problem for the large-scale study (issue 12): a sparse descriptor
+# The mesh-consistent Burgers problem for the large-scale study: a sparse descriptor
 # model E x' = A x + F u (E = M, the FE mass matrix) whose cost and outputs converge as n grows.
 # With these values, at n = 201: uncontrolled cost 19.6; the r = 5 BT / LQG-BT ROM controls give
 # FOM costs 1.86 / 2.07 (open loop) and iLQR on the FOM 1.82, so control matters.

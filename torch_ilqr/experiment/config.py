@@ -200,7 +200,7 @@ class LargeScaleConfig:
 
 @dataclass
 class RomComparisonConfig:
-    """Issue 16's ROM families on Burgers (``torch_ilqr.experiment.rom_families``)."""
+    """The ROM families on Burgers (``torch_ilqr.experiment.rom_families``)."""
 
     methods: list[str] = field(default_factory=lambda: [
         "bt", "lqgbt", "pod", "qbbt", "opinf", "bt_ep", "lqgbt_ep", "qbbt_ep"])

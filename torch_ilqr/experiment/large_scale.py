@@ -1,4 +1,4 @@
-"""The large-scale study (issue 12): reduce-then-solve on the mesh-consistent Burgers model,
+"""The large-scale study: reduce-then-solve on the mesh-consistent Burgers model,
 one job per mesh size n, every phase timed and its peak memory measured.
 
 Phases (names as in results.json's ``phases``): ``build`` (the sparse FOM), ``uncontrolled``

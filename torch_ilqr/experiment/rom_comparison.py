@@ -1,4 +1,4 @@
-"""Issue 16: which ROM family controls Burgers best, and which stays bounded at every order?
+"""Which ROM family controls Burgers best, and which stays bounded at every order?
 
 Every (method, order) ROM of ``rom_comparison.methods`` x ``rom.orders`` (``rom_families``) is
 one member of a single zero-padded batch, so each metric is one batched computation:

@@ -1,4 +1,4 @@
-"""Saturated actuators (issue 15): the pendulum swing-up under a torque limit, and the Burgers
+"""Saturated actuators: the pendulum swing-up under a torque limit, and the Burgers
 ROM controller with |u_k| <= u_max swept over u_max, scored on the full model."""
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ Large sparse descriptor systems ``E x' = A x + B u`` (``large_scale``, ``low_ran
 Gramian factors by LR-ADI / RADI; then ``W.T @ E @ V = I`` and ``Projection.explicit()`` gives
 the projection of the explicit system ``x' = E^-1 A x + E^-1 B u``.
 
-ROMs that see the quadratic term (issue 16; docs/rom_comparison.md): ``pod`` (snapshots),
+ROMs that see the quadratic term (docs/rom_comparison.md): ``pod`` (snapshots),
 ``quadratic_balanced_truncation`` (truncated QB Gramians), ``operator_inference`` (a quadratic
 ROM learned by least squares), ``energy_preserving`` (a reduced G that conserves ||x_r||²).
 """

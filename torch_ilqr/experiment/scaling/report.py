@@ -416,7 +416,7 @@ def report(rows, n_ref: int, N_ref: int, limit: float) -> tuple[str, dict]:
     """The markdown and the numbers behind it."""
     loads = [v for r in rows for v in r["load"]]
     threads = sorted({t for r in rows for t in r["threads"]}, key=str)
-    md = ["## Scaling: iLQR on the FOM vs reduce-then-solve (issue 7)", "",
+    md = ["## Scaling: iLQR on the FOM vs reduce-then-solve", "",
           f"Thesis: {THESIS}.", "",
           f"{len(rows)} points, {sum(r['jobs'] for r in rows)} jobs; threads per process "
           f"{threads}; 1-minute load average at the start of the jobs "
