@@ -33,6 +33,7 @@ def test_rom_comparison_tiny(tmp_path):
                 assert 0 <= float(row["error"]) < math.inf
         assert res["setup_s"][m] >= 0
     assert set(res["opinf_regularization"]) == {"2", "4"}
+    assert set(res["opinf_fit"]) == {"2", "4"}  # "ok" or why the fit is untrusted
     assert res["fom_ilqr"]["cost"] > 0
     assert "| QB-BT |" in (tmp_path / "rom_comparison.md").read_text()
     for fig in ("fig_rom_open_loop_errors", "fig_rom_fom_cost_open_loop",

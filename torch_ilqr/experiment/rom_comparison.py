@@ -105,6 +105,11 @@ def table(results: dict, methods: list[str], orders: list[int]) -> str:
         lines.append(f"\niLQR on the FOM: cost {cost_cell(fom['cost'])} ({fom['iterations']} "
                      f"it, {fom['wall_time_s']:.1f} s); uncontrolled FOM cost "
                      f"{cost_cell(results['uncontrolled_cost'])}.")
+    untrusted = sorted(int(r) for r, d in results.get("opinf_fit", {}).items() if d != "ok")
+    if untrusted:
+        lines.append(f"\nOpInf fits not to be trusted at orders {untrusted} (results.json "
+                     "`opinf_fit` says why: a regularizer at the edge of its grid shrinks the "
+                     "ROM towards one without dynamics, whose rows then repeat across orders).")
     lines += ["", "Per order (e_r / FOM cost open loop / FOM cost feedback; ∞ = blew up):", ""]
     per = [[str(r)] + ["/".join(format_value(results["by_method"][m][str(r)][k], 3,
                                              infinite="∞")
@@ -140,7 +145,9 @@ def run(cfg: DictConfig, out_dir) -> dict:
     cl = control_metrics(cfg, out, problem, batch)
     results: dict = {"orders": orders, "methods": methods, "setup_s": batch.setup_s,
                      "training_rollouts_s": batch.training_s, "rom_solve_s": cl["solve_s"],
-                     "opinf_regularization": batch.regularization, "by_method": {}}
+                     "opinf_regularization": batch.regularization,
+                     "opinf_fit": {r: d or "ok" for r, d in batch.fit_diagnoses.items()},
+                     "by_method": {}}
     for k, (m, r) in enumerate(batch.members):
         row = {**ol["rows"][k], **cl["rows"][k]}
         results["by_method"].setdefault(m, {})[str(r)] = row

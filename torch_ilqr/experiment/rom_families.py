@@ -17,7 +17,8 @@ Shapes: n FOM states, r order, m controls, N horizon, T training trajectories, K
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -115,8 +116,9 @@ def _pod_projection(data: TrainingData, problem, order: int):
     return ti.reduction.pod(snaps, order, E=_mass(problem.system)).explicit()
 
 
-def _opinf_roms(cfg, problem, data: TrainingData, proj, orders) -> tuple[list, dict]:
-    """One learned ROM per order on the POD basis; {order: chosen λ}."""
+def _opinf_roms(cfg, problem, data: TrainingData, proj, orders) -> tuple[list, dict, dict]:
+    """One learned ROM per order on the POD basis; {order: chosen λ}; {order: why the fit
+    cannot be trusted, or None} (``reduction.fit_diagnosis``)."""
     states, ddts, inputs = [], [], []
     for X, U in zip(data.X, data.U, strict=True):
         s, d, u = ti.reduction.backward_differences(X.numpy(), U.numpy(), problem.dt)
@@ -126,26 +128,32 @@ def _opinf_roms(cfg, problem, data: TrainingData, proj, orders) -> tuple[list, d
     S, D, Uin = np.vstack(states), np.vstack(ddts), np.vstack(inputs)
     c = cfg.rom_comparison
     grid = [(float(a), float(b)) for a in c.opinf_grid for b in c.opinf_quadratic_grid]
-    roms, lams = [], {}
+    roms, lams, diagnoses = [], {}, {}
     for r in orders:
         p = proj.truncate(r)
         V, W = p.V, p.W
         val = (data.X_val.numpy() @ W, data.U_val.numpy(), problem.dt)
-        ops, _ = ti.reduction.select_regularization(S @ W, D @ W, Uin, val, grid=grid)
+        with warnings.catch_warnings():  # the diagnosis goes into the results instead
+            warnings.simplefilter("ignore", ti.reduction.ReductionWarning)
+            ops, scores = ti.reduction.select_regularization(S @ W, D @ W, Uin, val, grid=grid)
         lams[r] = ops.regularization
+        diagnoses[r] = ti.reduction.fit_diagnosis(scores, ops.regularization,
+                                                  validation_states=val[0])
         roms.append(_rom(problem.system, ops.A, ops.G3, ops.B, V, W))
-    return roms, lams
+    return roms, lams, diagnoses
 
 
 @dataclass
 class FamilyBatch:
-    """All (method, order) ROMs as one problem; per-method set-up seconds; OpInf λ's."""
+    """All (method, order) ROMs as one problem; per-method set-up seconds; OpInf λ's and
+    their diagnoses ({order: reason the fit is untrusted, or None})."""
 
     problem: ti.problems.Problem
     members: list[tuple[str, int]]
     setup_s: dict[str, float]
     regularization: dict[int, float]
     training_s: float
+    fit_diagnoses: dict[int, str | None] = field(default_factory=dict)
 
     def index(self, method: str, order: int) -> int:
         return self.members.index((method, int(order)))
@@ -160,7 +168,7 @@ def family_batch(cfg: DictConfig, problem, methods, orders) -> FamilyBatch:
     if unknown:
         raise ValueError(f"rom_comparison.methods must be in {FAMILY_METHODS}, got {unknown}")
     system, top = problem.system, max(orders)
-    roms, members, seconds, lams = [], [], {}, {}
+    roms, members, seconds, lams, diagnoses = [], [], {}, {}, {}
     data = training_data(cfg, problem) if {"pod", "opinf"} & set(methods) else None
     pod, pod_s = (timed(_pod_projection, data, problem, top) if data is not None
                   else (None, 0.0))
@@ -171,7 +179,8 @@ def family_batch(cfg: DictConfig, problem, methods, orders) -> FamilyBatch:
             seconds[method] = pod_s
             built = [_projected(system, pod.truncate(r)) for r in orders]
         elif method == "opinf":
-            (built, lams), fit_s = timed(_opinf_roms, cfg, problem, data, pod, orders)
+            (built, lams, diagnoses), fit_s = timed(_opinf_roms, cfg, problem, data, pod,
+                                                    orders)
             seconds[method] = pod_s + fit_s
         else:
             if base not in bases:
@@ -182,7 +191,8 @@ def family_batch(cfg: DictConfig, problem, methods, orders) -> FamilyBatch:
         roms += built
         members += [(method, r) for r in orders]
     rom = ti.problems.reduced_problem(problem, roms)
-    return FamilyBatch(rom, members, seconds, lams, 0.0 if data is None else data.seconds)
+    return FamilyBatch(rom, members, seconds, lams, 0.0 if data is None else data.seconds,
+                       diagnoses)
 
 
 def _balanced(cfg, problem, method: str, order: int):

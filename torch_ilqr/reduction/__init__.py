@@ -35,6 +35,7 @@ from torch_ilqr.reduction.low_rank import (
 from torch_ilqr.reduction.opinf import (
     QuadraticOperators,
     backward_differences,
+    fit_diagnosis,
     operator_inference,
     select_regularization,
     simulate_backward_euler,
@@ -59,6 +60,7 @@ __all__ = [
     "balanced_truncation",
     "energy_preserving",
     "energy_rate",
+    "fit_diagnosis",
     "gramian_factors_lr_adi",
     "hankel_singular_values",
     "inverse_tustin",

@@ -16,7 +16,9 @@ so ``(x_{k+1} - x_k) / dt`` is the exact derivative at the sample ``(x_{k+1}, u_
 Regularizer rule (``select_regularization``): fit for every λ (or (λ_linear, λ_quadratic)
 pair: one weight for A and B, one for G) of a log grid and keep the one
 whose ROM, stepped by backward Euler from the validation trajectory's first state under its
-inputs, has the smallest relative error against it (blown-up ROMs score inf).
+inputs, has the smallest relative error against it (blown-up ROMs score inf).  A choice that
+cannot be trusted (``fit_diagnosis``: no better than predicting x_r = 0, or at the largest λ
+of the grid, where the operators are shrunk towards a ROM without dynamics) is warned about.
 """
 
 from __future__ import annotations
@@ -25,7 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from torch_ilqr._validation import warn_at_caller
 from torch_ilqr.reduction._checks import as_matrix
+from torch_ilqr.reduction.projection import ReductionWarning
 
 
 @dataclass(frozen=True)
@@ -158,4 +162,44 @@ def select_regularization(states, derivatives, inputs, validation, *, grid=None
         scores[key] = err if np.isfinite(err) else np.inf
         if best is None or scores[key] < best_err:
             best, best_err = ops, scores[key]
+    problem = fit_diagnosis(scores, best.regularization, validation_states=Xv)
+    if problem is not None:
+        warn_at_caller(f"operator inference (r = {Xv.shape[1]}): {problem}", ReductionWarning)
     return best, scores
+
+
+# a fit whose validation error is above this share of a trivial prediction's explains less
+# than a tenth of what that prediction misses
+TRIVIAL_SHARE = 0.9
+
+
+def fit_diagnosis(scores: dict, chosen, *, validation_states=None) -> str | None:
+    """Why the fit ``select_regularization`` chose from ``scores`` ({λ: validation error})
+    cannot be trusted, or None.
+
+    Untrusted: every λ blew up; the best relative error exceeds ``TRIVIAL_SHARE`` times a
+    trivial prediction's: x_r(t) = 0 (error 1) or, given the validation states Xv (N+1, r),
+    the persistence x_r(t) = x_r(0); or ``chosen`` sits at the largest value of the grid in a
+    component that the grid varies (the best λ may lie beyond it, and a large λ shrinks
+    A, G, B towards a ROM with no dynamics and no input, whose error is then ≈ 1 at every
+    order).
+    """
+    best = min(scores.values())
+    baseline = 1.0
+    if validation_states is not None:
+        Xv = np.asarray(validation_states, dtype=np.float64)
+        baseline = min(baseline, float(np.linalg.norm(Xv - Xv[0]) / np.linalg.norm(Xv)))
+    if not np.isfinite(best):
+        return "every regularizer of the grid gave a ROM that blew up on the validation run"
+    if best > TRIVIAL_SHARE * baseline:
+        return (f"the best validation error {best:.3g} is hardly better than a trivial "
+                f"prediction's ({baseline:.3g}: x_r = 0 or x_r(t) = x_r(0)) (λ = {chosen})")
+    keys = np.atleast_2d(np.array(list(scores), dtype=np.float64).reshape(len(scores), -1))
+    at = np.atleast_1d(np.asarray(chosen, dtype=np.float64))
+    edge = [i for i in range(keys.shape[1])
+            if np.unique(keys[:, i]).size > 1 and at[i] >= keys[:, i].max()]
+    if edge:
+        return (f"λ = {chosen} is the largest of the grid in component(s) {edge}: the optimum "
+                "may lie beyond the grid (extend it), and the operators it weighs are shrunk "
+                "towards zero")
+    return None
