@@ -1,10 +1,12 @@
 """Operator inference: torch_ilqr.reduction.operator_inference against PyPI ``opinf`` on the
 same Burgers data (POD-projected FOM snapshots and their exact backward-Euler derivatives).
 
-opinf is NOT a project dependency: install it into its own venv and point --opinf-python at it
+opinf is NOT a project dependency: install it into a venv of its own inside the repository
+(ignored by .gitignore) and point --opinf-python at that venv's interpreter (default: the
+interpreter running this script, which then needs opinf itself)
 
-    python3 -m venv ../opinf-venv && ../opinf-venv/bin/pip install opinf
-    python benchmarks/bench_opinf.py [--opinf-python ../opinf-venv/bin/python]
+    python3 -m venv .venv-opinf && .venv-opinf/bin/pip install opinf
+    python benchmarks/bench_opinf.py --opinf-python .venv-opinf/bin/python
 
 Both solve min ||D Oᵀ - dX||² + ||Γ Oᵀ||², Γ = diag(λ_lin for A, B; λ_quad for G): ours by
 ``numpy.linalg.lstsq`` on the stacked system, opinf by its ``TikhonovSolver`` (scalar λ:
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -76,7 +79,8 @@ def rel(a, b) -> float:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--opinf-python", default="../opinf-venv/bin/python")
+    ap.add_argument("--opinf-python", default=sys.executable,
+                    help="a Python with opinf installed (default: this interpreter)")
     ap.add_argument("--orders", default="2,5,10,15,20,25")
     args = ap.parse_args()
     orders = [int(r) for r in args.orders.split(",")]
