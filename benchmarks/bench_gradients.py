@@ -9,7 +9,7 @@ Columns: forward (solve with the autograd hook), backward, their ratio, the no-g
 time, each method's gradient w.r.t. x0 relative to the implicit one, and how far mpc.pytorch's
 solution is from torch_ilqr's.
 
-    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 ../bench-venv/bin/python -m benchmarks.bench_gradients
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 .venv-peers/bin/python -m benchmarks.bench_gradients
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Single-problem latency: the sequential and the time-parallel iLQR side by side (issue 13).
+"""Single-problem latency: the sequential and the time-parallel iLQR side by side.
 
 Cases (float64, ``ILQR(tol=1e-10, line_search=True)``, from zero controls unless noted):
   pendulum        N = 100, explicit Euler, batch 1

@@ -1,4 +1,4 @@
-"""The ROM-comparison app (issue 16): defaults, and a seconds-long run of every family."""
+"""The ROM-comparison app: defaults, and a seconds-long run of every family."""
 
 import json
 import math
