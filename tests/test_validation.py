@@ -14,8 +14,10 @@ from tests.conftest import pendulum_problem
     (dict(R=torch.tensor([[1.0, 0.5], [0.0, 1.0]])), "R must be symmetric"),
     (dict(Q=-torch.eye(2)), "Q must be symmetric positive semidefinite"),
     (dict(Qf=torch.tensor([[1.0, 1.0], [0.0, 1.0]])), "Qf must be symmetric"),
-    (dict(Qf=torch.eye(3)), r"Qf must have shape \(2, 2\) or \(B, 2, 2\), got \(3, 3\)"),
-    (dict(target=torch.zeros(3)), r"target must have shape \(2,\) or \(B, 2\), got \(3,\)"),
+    (dict(Qf=torch.eye(3)), r"Qf has shape \(3, 3\) but Q has shape \(2, 2\) \(n = 2 states\): "
+                            r"expected \(2, 2\) or \(B, 2, 2\)"),
+    (dict(target=torch.zeros(3)), r"target has shape \(3,\) but Q has shape \(2, 2\) \(n = 2 "
+                                  r"states\): expected \(2,\) or \(B, 2\)"),
     (dict(Q=torch.eye(2).expand(3, 2, 2), target=torch.zeros(4, 2)), "share one batch size"),
     (dict(R=torch.stack([torch.eye(1), -torch.eye(1)])), r"R\[1\] must be symmetric positive"),
     (dict(target=torch.tensor([0.0, math.nan])), "target must be finite"),
@@ -44,7 +46,8 @@ def test_solve_rejects(x0, U0, match):
 def test_solver_rejects_cost_of_other_dimensions_and_bad_options():
     dyn, _, _, _ = pendulum_problem()
     wrong = ti.QuadraticCost(torch.eye(3), torch.eye(1), torch.eye(3))
-    with pytest.raises(ValueError, match="cost is for n=3, m=1 but dynamics has n=2, m=1"):
+    with pytest.raises(ValueError, match=r"Q has shape \(3, 3\) but the dynamics have n = 2 "
+                                          r"states: expected \(2, 2\)"):
         ti.ILQR(dyn, wrong)
     _, cost, _, _ = pendulum_problem()
     for kwargs, match in [(dict(tol=-1.0), "tol must be >= 0"),

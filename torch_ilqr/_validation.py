@@ -9,24 +9,63 @@ import sys
 import warnings
 from dataclasses import dataclass
 
+import numpy as np
+import scipy.sparse
 import torch
 from torch import Tensor
 
 
-def as_tensor(value, name: str, *, dtype=None, device=None) -> Tensor:
-    """``value`` as a floating tensor (float64 unless it already is a floating tensor)."""
+def as_tensor(value, name: str, *, dtype=None, device=None, sparse_hint: str | None = None
+              ) -> Tensor:
+    """``value`` as a floating tensor (float64 unless it already is a floating tensor).
+
+    Dense values only: a torch sparse tensor or a scipy.sparse matrix raises a ValueError
+    naming ``name`` and the layout (``sparse_hint``: what to use instead, e.g. the model class
+    that takes sparse matrices).  A NumPy array with negative strides (``np.flipud``,
+    ``a[::-1]``) is copied first (torch cannot view it).
+    """
+    _reject_sparse(value, name, sparse_hint)
     if isinstance(value, Tensor):
         t = value
         if not t.is_floating_point():
             t = t.to(torch.get_default_dtype() if dtype is None else dtype)
     else:
+        if isinstance(value, np.ndarray) and any(s < 0 for s in value.strides):
+            value = value.copy(order="C")  # np.ascontiguousarray keeps a 1-sized one as is
         try:
             t = torch.as_tensor(value, dtype=torch.float64 if dtype is None else dtype)
         except (TypeError, ValueError, RuntimeError) as exc:
-            raise ValueError(f"{name} must be array-like of numbers, got {type(value)!r}") from exc
+            raise ValueError(f"{name} must be array-like of numbers (a tensor, a NumPy array "
+                             f"or nested sequences of numbers), got {_describe(value)}: "
+                             f"{exc}") from exc
     if dtype is not None or device is not None:
         t = t.to(dtype=dtype if dtype is not None else t.dtype, device=device)
     return t
+
+
+def _describe(value) -> str:
+    """A short description of ``value`` for an error message: its type, and its dtype and
+    shape when it has them."""
+    kind = type(value).__name__
+    dtype, shape = getattr(value, "dtype", None), getattr(value, "shape", None)
+    if dtype is None or shape is None:
+        return kind
+    return f"a {kind} of dtype {dtype} and shape {tuple(shape)}"
+
+
+def _reject_sparse(value, name: str, hint: str | None) -> None:
+    """A ValueError for a torch sparse tensor or a scipy.sparse matrix (dense input only)."""
+    if isinstance(value, Tensor) and value.layout != torch.strided:
+        found, convert = f"a torch sparse tensor (layout {value.layout})", f"{name}.to_dense()"
+    elif scipy.sparse.issparse(value):
+        found, convert = f"a scipy.sparse {type(value).__name__}", f"{name}.toarray()"
+    else:
+        return
+    shape = tuple(value.shape)
+    instead = f"; {hint}" if hint else ""
+    raise ValueError(f"{name} must be a dense tensor or array, got {found} of shape {shape}: "
+                     f"this argument takes dense matrices only (convert a small one with "
+                     f"{convert}){instead}")
 
 
 def check_shape(t: Tensor, name: str, expected: tuple) -> None:

@@ -21,23 +21,29 @@ from torch import Tensor, nn
 from torch_ilqr._sparse import SparseMatrix, sparse_weight
 from torch_ilqr._validation import as_tensor, check_finite, check_psd
 
+SPARSE_WEIGHT_HINT = "a sparse Q or Qf may be a scipy.sparse matrix or a SparseMatrix"
 
-def _matrix_arg(value, name: str, size: int, dtype, *, strict: bool) -> Tensor:
-    M = as_tensor(value, name, dtype=dtype)
+
+def _matrix_arg(value, name: str, size: int, dtype, *, strict: bool, source: str,
+                hint: str | None = None) -> Tensor:
+    """A PSD (PD: ``strict``) (size, size) or (B, size, size) weight; ``source`` says where
+    ``size`` comes from (for the error message)."""
+    M = as_tensor(value, name, dtype=dtype, sparse_hint=hint)
     if M.ndim not in (2, 3) or M.shape[-2:] != (size, size):
-        raise ValueError(f"{name} must have shape ({size}, {size}) or (B, {size}, {size}), "
-                         f"got {tuple(M.shape)}")
+        raise ValueError(f"{name} has shape {tuple(M.shape)} but {source}: expected "
+                         f"({size}, {size}) or (B, {size}, {size})")
     for i, Mi in enumerate(M.reshape(-1, size, size)):
         check_psd(Mi, name if M.ndim == 2 else f"{name}[{i}]", strict=strict)
     return M
 
 
-def _vector_arg(value, name: str, n: int, dtype) -> Tensor:
+def _vector_arg(value, name: str, n: int, dtype, source: str) -> Tensor:
     v = torch.zeros(n, dtype=dtype) if value is None else as_tensor(value, name, dtype=dtype)
     if v.ndim == 0:
         v = v.expand(n).clone()
     if v.ndim not in (1, 2) or v.shape[-1] != n:
-        raise ValueError(f"{name} must have shape ({n},) or (B, {n}), got {tuple(v.shape)}")
+        raise ValueError(f"{name} has shape {tuple(v.shape)} but {source}: expected ({n},) "
+                         f"or (B, {n})")
     check_finite(v, name)
     return v
 
@@ -84,23 +90,26 @@ class QuadraticCost(nn.Module):
         super().__init__()
         Qs = _sparse_arg(Q, "Q", None, torch.float64)
         if Qs is None:
-            Q0 = as_tensor(Q, "Q")
+            Q0 = as_tensor(Q, "Q", sparse_hint=SPARSE_WEIGHT_HINT)
             dtype = Q0.dtype
             if Q0.ndim not in (2, 3) or Q0.shape[-1] != Q0.shape[-2]:
                 raise ValueError(f"Q must be a square matrix (n, n) or (B, n, n), got "
                                  f"{tuple(Q0.shape)}")
             n = Q0.shape[-1]
-            Q = _matrix_arg(Q0, "Q", n, dtype, strict=False)
+            Q = _matrix_arg(Q0, "Q", n, dtype, strict=False, source="Q must be square")
         else:
             Q, dtype, n = Qs, torch.float64, Qs.shape[0]
+        source = f"Q has shape {tuple(Q.shape)} (n = {n} states)"
         Qfs = _sparse_arg(Qf, "Qf", n, dtype)
-        Qf = Qfs if Qfs is not None else _matrix_arg(Qf, "Qf", n, dtype, strict=False)
+        Qf = Qfs if Qfs is not None else _matrix_arg(Qf, "Qf", n, dtype, strict=False,
+                                                     source=source, hint=SPARSE_WEIGHT_HINT)
         R0 = as_tensor(R, "R", dtype=dtype)
         m = R0.shape[-1] if R0.ndim >= 1 else 0
-        R = _matrix_arg(R0, "R", max(m, 1), dtype, strict=True)
-        target = _vector_arg(target, "target", n, dtype)
+        R = _matrix_arg(R0, "R", max(m, 1), dtype, strict=True,
+                        source=f"R must be square, (m, m) for m = {max(m, 1)} controls")
+        target = _vector_arg(target, "target", n, dtype, source)
         running = target if running_target is None else _vector_arg(
-            running_target, "running_target", n, dtype)
+            running_target, "running_target", n, dtype, source)
         sizes = {t.shape[0] for t, d in ((Q, 3), (R, 3), (Qf, 3), (target, 2), (running, 2))
                  if isinstance(t, Tensor) and t.ndim == d}
         if len(sizes) > 1:
@@ -175,3 +184,36 @@ class QuadraticCost(nn.Module):
         qx = _apply(X[..., :N, :] - _over_time(self.running_target), self.Q)
         return qx, _apply(U, self.R), _apply(X[..., N, :] - self.target, self.Qf)
 
+
+
+
+def check_cost_fits(cost, n: int, m: int) -> None:
+    """ValueError naming the first term of ``cost`` whose shape does not fit dynamics with n
+    states and m controls, e.g. "Q has shape (3, 3) but the dynamics have n = 2 states:
+    expected (2, 2)".  A QuadraticCost's Q, Qf (n, n), R (m, m), target and running_target
+    (n,) (per member: a leading B); another cost's ``state_dim`` / ``control_dim`` where set."""
+    sizes = {"n": (n, "states"), "m": (m, "controls")}
+    if isinstance(cost, QuadraticCost):
+        for name, dims in (("Q", "nn"), ("Qf", "nn"), ("R", "mm"), ("target", "n"),
+                           ("running_target", "n")):
+            _check_term(name, tuple(getattr(cost, name).shape), dims, sizes)
+        return
+    for found, d in ((cost.state_dim, "n"), (cost.control_dim, "m")):
+        if found is not None and found != sizes[d][0]:
+            attr = "state_dim" if d == "n" else "control_dim"
+            raise ValueError(f"cost.{attr} is {found} but the dynamics have {d} = "
+                             f"{sizes[d][0]} {sizes[d][1]}")
+
+
+def _check_term(name: str, shape: tuple, dims: str, sizes: dict) -> None:
+    """``shape`` must be the sizes of ``dims`` (letters of ``sizes``), with at most one
+    leading member dim."""
+    need = tuple(sizes[d][0] for d in dims)
+    tail = shape[-len(dims):]
+    if len(shape) in (len(dims), len(dims) + 1) and tail == need:
+        return
+    d = next((d for d, s in zip(dims, tail, strict=False) if s != sizes[d][0]), dims[0])
+    expected = ("(B, " if len(shape) > len(dims) else "(") + ", ".join(map(str, need))
+    expected += ",)" if len(need) == 1 and len(shape) <= len(dims) else ")"
+    raise ValueError(f"{name} has shape {shape} but the dynamics have {d} = {sizes[d][0]} "
+                     f"{sizes[d][1]}: expected {expected}")

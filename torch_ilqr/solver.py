@@ -23,7 +23,7 @@ from torch_ilqr._linalg import matvec
 from torch_ilqr._validation import batch_inputs
 from torch_ilqr.autodiff_cost import AutodiffCost
 from torch_ilqr.bounds import ControlBounds, check_bounds
-from torch_ilqr.cost import QuadraticCost
+from torch_ilqr.cost import QuadraticCost, check_cost_fits
 from torch_ilqr.dynamics import DiscreteDynamics
 from torch_ilqr.lqr import BACKWARD_METHODS, Jacobians, _backward, finite_rows
 from torch_ilqr.result import ILQRResult, Status
@@ -150,12 +150,7 @@ class ILQR(nn.Module):
         if not isinstance(cost, (QuadraticCost, AutodiffCost)):
             raise ValueError(f"cost must be a QuadraticCost or an AutodiffCost, got "
                              f"{type(cost).__name__}")
-        dims = (cost.state_dim, cost.control_dim)
-        if None not in dims and dims != (dynamics.state_dim, dynamics.control_dim):
-            raise ValueError(
-                f"cost is for n={cost.state_dim}, m={cost.control_dim} but dynamics has "
-                f"n={dynamics.state_dim}, m={dynamics.control_dim}"
-            )
+        check_cost_fits(cost, dynamics.state_dim, dynamics.control_dim)
         if not tol >= 0:
             raise ValueError(f"tol must be >= 0, got {tol}")
         if int(max_iter) < 1:

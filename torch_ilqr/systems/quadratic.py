@@ -20,6 +20,12 @@ from torch_ilqr._sparse import ColumnPattern
 from torch_ilqr._validation import as_tensor, check_finite, check_input, check_shape
 from torch_ilqr.systems.base import ControlSystem
 
+# where a dense-only argument gets a sparse matrix: the model classes that stay sparse
+SPARSE_MODEL_HINT = ("QuadraticSystem stores A dense (n² entries); for a sparse model use "
+                     "torch_ilqr.systems.descriptor.DescriptorQuadraticSystem (cyclic "
+                     "tridiagonal E and A, O(n) steps) or Burgers(..., sparse=True), and a "
+                     "SparseQuadraticTerm for a sparse G")
+
 
 def _matrix(value, name: str, expected: tuple, dtype, device) -> Tensor:
     t = as_tensor(value, name, dtype=dtype, device=device)
@@ -264,7 +270,7 @@ class QuadraticSystem(ControlSystem):
     quadratic_vector_field = True  # f is a polynomial of degree 2 in (x, u)
 
     def __init__(self, A, G, B, C=None, *, dtype=torch.float64, device=None):
-        A = as_tensor(A, "A", dtype=dtype, device=device)
+        A = as_tensor(A, "A", dtype=dtype, device=device, sparse_hint=SPARSE_MODEL_HINT)
         if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] < 1:
             raise ValueError(f"A must be a square (n, n) matrix, got shape {tuple(A.shape)}")
         check_finite(A, "A")
