@@ -135,10 +135,19 @@ class QuadraticCost(nn.Module):
         return f"state_dim={self.state_dim}, control_dim={self.control_dim}{per}"
 
     def like(self, x: Tensor) -> QuadraticCost:
-        """This cost with its matrices on x's dtype and device (self when they already are)."""
+        """This cost with its matrices on x's dtype and device (self when they already are).
+
+        The dense terms are cast with ``Tensor.to``, which autograd records (in grad mode):
+        gradients through the copy reach this cost's own tensors, in their own dtype."""
         if self.R.dtype == x.dtype and self.R.device == x.device:
             return self
-        return copy.deepcopy(self).to(dtype=x.dtype, device=x.device)
+        new, cast = copy.copy(self), {}
+        for v in self._buffers.values():  # a tensor held twice (target) is cast once
+            cast.setdefault(id(v), v.to(dtype=x.dtype, device=x.device))
+        new._buffers = {k: cast[id(v)] for k, v in self._buffers.items()}
+        new._modules = {k: copy.deepcopy(mod).to(dtype=x.dtype, device=x.device)
+                        for k, mod in self._modules.items()}  # sparse weights: no grad
+        return new
 
     def select(self, idx: Tensor) -> QuadraticCost:
         """The cost of members ``idx`` (self when every term is shared)."""

@@ -26,6 +26,7 @@ from torch import Tensor
 
 from torch_ilqr._adjoint import adjoint_lq, affine_sweep, matvec
 from torch_ilqr._sparse import SparseMatrix, to_dense
+from torch_ilqr.autodiff_cost import AutodiffCost
 from torch_ilqr.bounds import ControlBounds
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.lqr import Jacobians, _backward
@@ -39,14 +40,51 @@ def grad_inputs(solver) -> list[Tensor]:
     """Tensors of the solver's cost and dynamics (parameters and buffers, an AutodiffCost's
     ``running_params`` and ``terminal_params``) that require grad."""
     seen, out = set(), []
-    extra = (tuple(getattr(solver.cost, "running_params", ()))
-             + tuple(getattr(solver.cost, "terminal_params", ())))
     for mod in (solver.cost, solver.dynamics):
-        for t in list(mod.parameters()) + list(mod.buffers()) + list(extra):
+        for t in list(mod.parameters()) + list(mod.buffers()) + list(_cost_params(solver.cost)):
             if t.requires_grad and id(t) not in seen:
                 seen.add(id(t))
                 out.append(t)
     return out
+
+
+def _cost_params(cost) -> tuple[Tensor, ...]:
+    """An AutodiffCost's ``running_params`` and ``terminal_params`` (no others)."""
+    if isinstance(cost, AutodiffCost):
+        return cost.running_params + cost.terminal_params
+    return ()
+
+
+def cost_like(cost, x: Tensor):
+    """``cost.like(x)`` with the casts recorded by autograd (also inside a backward pass),
+    so that gradients reach the cost's own tensors in their own dtype and device; a
+    RuntimeError where a tensor requiring grad lost its graph in the cast (its gradient would
+    silently be zero)."""
+    with torch.enable_grad():
+        cast = cost.like(x)
+    if cast is cost:
+        return cost
+    pairs = (zip(cost._buffers.values(), cast._buffers.values(), strict=True)
+             if isinstance(cost, QuadraticCost) else
+             zip(_cost_params(cost), _cost_params(cast), strict=True))
+    for before, after in pairs:
+        if before.requires_grad and not _reaches(after, before):
+            raise RuntimeError(f"implicit gradients: casting the cost from {before.dtype} on "
+                               f"{before.device} to {x.dtype} on {x.device} cut a tensor "
+                               f"requiring grad from its graph")
+    return cast
+
+
+def _reaches(after: Tensor, before: Tensor) -> bool:
+    """Whether gradients of ``after`` flow back to ``before`` (a leaf or a graph node)."""
+    if after is before:
+        return True
+    if not after.requires_grad:
+        return False
+    with torch.enable_grad():
+        g, = torch.autograd.grad(after, before, torch.ones_like(after), retain_graph=True,
+                                 allow_unused=True)
+    return g is not None
 
 
 def needs_grad(solver, x0) -> bool:
@@ -211,7 +249,7 @@ def solver_policy(solver) -> str:
 def implicit_vjp(solver, x0: Tensor, X: Tensor, U: Tensor, status: Tensor, gX: Tensor,
                  gU: Tensor, gJ: Tensor, params: list[Tensor], policy: str = "nan"):
     """(x0̄ (B, n), [θ̄ for θ in params]) for output cotangents gX, gU, gJ at a solution."""
-    dyn, cost = solver.dynamics, solver.cost.like(X)
+    dyn, cost = solver.dynamics, cost_like(solver.cost, X)
     N = U.shape[1]
     with torch.no_grad():
         A, Bu = dyn.linearize(X, U)
@@ -303,7 +341,7 @@ def unrolled(solver, x0: Tensor, U: Tensor, iterations: int) -> tuple[Tensor, Te
     """
     from torch_ilqr.solver import _forward
 
-    dyn, cost = solver.dynamics, solver.cost.like(x0)
+    dyn, cost = solver.dynamics, cost_like(solver.cost, x0)
     U = U.detach()
     box = ControlBounds.resolve(solver.bounds, U)
     X = dyn.rollout(x0, U)
