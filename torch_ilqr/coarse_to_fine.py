@@ -70,8 +70,9 @@ class CoarseToFineResult:
     @property
     def work(self) -> Tensor:
         """() or (B,): Σ_levels iterations × N, the time steps swept (each sweep is O(N))."""
-        N = torch.tensor(self.horizons).reshape(-1, *([1] * self.levels[0].iterations.ndim))
-        return (self.iterations * N).sum(0)
+        its = self.iterations
+        N = torch.tensor(self.horizons, dtype=its.dtype, device=its.device)
+        return (its * N.reshape(-1, *([1] * (its.ndim - 1)))).sum(0)
 
     @property
     def wall_time(self) -> float:
@@ -108,7 +109,7 @@ def coarse_to_fine(make_solver: Callable[[int], ILQR], x0, horizons: Sequence[in
         raise ValueError(f"interpolation must be one of {INTERPOLATIONS} or a callable, got "
                          f"{type(interpolation).__name__}")
     x0 = as_tensor(x0, "x0")
-    U = None if U0 is None else as_tensor(U0, "U0", dtype=x0.dtype)
+    U = None if U0 is None else as_tensor(U0, "U0", dtype=x0.dtype, device=x0.device)
     if U is not None and (U.ndim not in (2, 3) or U.shape[-2] != horizons[0]):
         raise ValueError(f"U0 must have shape ({horizons[0]}, m) or (B, {horizons[0]}, m) "
                          f"(the coarsest grid), got {tuple(U.shape)}")

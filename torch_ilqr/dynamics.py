@@ -24,6 +24,21 @@ StepFn = Callable[[Tensor, Tensor], Tensor]
 JacobianFn = Callable[[Tensor, Tensor], tuple[Tensor, Tensor]]
 
 
+# terms of a backward-Euler residual r = y − x − dt f(y, u) each rounded once: y, x, dt f
+RESIDUAL_TERMS = 3.0
+
+
+def newton_tolerance(newton_tol: float, xmax: Tensor, jacobian_bound: Tensor | float = 0.0
+                     ) -> Tensor:
+    """Per-member Newton tolerance (...,) on max|r| for backward Euler, from xmax = max|x|
+    (...,): max(newton_tol, floor) (1 + max|x|) with the rounding floor of r in x's dtype,
+    floor = eps (RESIDUAL_TERMS + ``jacobian_bound``), ``jacobian_bound`` a bound on
+    ‖dt ∂f/∂y‖∞ (the rounding of dt f(y, u) amplified; 0 where none is known yet)."""
+    floor = torch.finfo(xmax.dtype).eps * (RESIDUAL_TERMS + jacobian_bound)
+    return torch.clamp(torch.as_tensor(floor, dtype=xmax.dtype, device=xmax.device),
+                       min=newton_tol) * (1.0 + xmax)
+
+
 class DiscreteDynamics(nn.Module):
     """A discrete-time map ``step_fn(x, u) -> x_next``, batched over leading dims.
 
@@ -247,7 +262,7 @@ class DiscretizedSystem(DiscreteDynamics):
 
         y = x + dt * f(x, u) if guess is None else guess
         r, rmax = residual(y)
-        tol = self.newton_tol * (1.0 + torch.linalg.vector_norm(x, float("inf"), dim=-1))
+        tol = newton_tolerance(self.newton_tol, torch.linalg.vector_norm(x, float("inf"), dim=-1))
         # NaN compares false below: a non-finite member counts as done (it cannot recover)
         if nominal_A is not None:  # chord steps; any member whose residual grows ends them
             for _ in range(self.chord_steps):
@@ -265,13 +280,19 @@ class DiscretizedSystem(DiscreteDynamics):
 
     def _newton(self, x, u, y, r, rmax, tol, residual) -> Tensor:
         """Newton steps from y; a member whose step does not reduce max|r| switches to
-        Levenberg–Marquardt steps (JᵀJ + λI) δ = −Jᵀr with λ adapted per member."""
+        Levenberg–Marquardt steps (JᵀJ + λI) δ = −Jᵀr with λ adapted per member.  ``tol``
+        (``newton_tolerance``) is raised to the rounding floor each Jacobian shows."""
         eye = torch.eye(x.shape[-1], dtype=x.dtype, device=x.device)
+        xmax = torch.linalg.vector_norm(x, float("inf"), dim=-1)
         lam = None
         for _ in range(self.newton_max_iter):
             if not bool((rmax > tol).any()):
                 break
-            J = eye - self.dt * self._fjac(y, u)[0]
+            dtfx = self.dt * self._fjac(y, u)[0]
+            J = eye - dtfx
+            # the rounding floor of r grows with ‖dt f_y‖∞: raise tol to it
+            bound = torch.linalg.matrix_norm(dtfx, float("inf"))
+            tol = torch.maximum(tol, newton_tolerance(self.newton_tol, xmax, bound))
             if lam is None:
                 delta = torch.linalg.solve(J, r.unsqueeze(-1)).squeeze(-1)
             else:

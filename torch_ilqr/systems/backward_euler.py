@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torch_ilqr.dynamics import newton_tolerance
 from torch_ilqr.systems import compiled
 from torch_ilqr.systems.cyclic import CyclicTridiagonal, solve_cyclic_destroying
 
@@ -235,8 +236,9 @@ class BackwardEulerNewton:
         before x, newest first, (batch, n) each; formed in the solver's buffer): 2 x − p1,
         3 x − 3 p1 + p2 or 4 x − 6 p1 + 4 p2 − p3; or from x.
 
-        Tolerance: tol = max(newton_tol, floor) (1 + max|x|), floor = eps dt ‖E⁻¹‖∞
-        (‖A‖∞ + Σ|T + Tᵀ| max|x|), the rounding level of r = E⁻¹R (‖E⁻¹‖∞ by Varah's bound).
+        Tolerance: tol = max(newton_tol, floor) (1 + max|x|), floor = eps (3 + dt ‖E⁻¹‖∞
+        (‖A‖∞ + Σ|T + Tᵀ| max|x|)), the rounding level of r = E⁻¹R (‖E⁻¹‖∞ by Varah's bound;
+        ``dynamics.newton_tolerance``, shared with the dense path).
         A member has converged when
           (a) its residual is certified small, ‖E⁻¹‖∞ max|R(y)| <= tol (so max|r| <= tol; this
               lets an exact ``guess`` pass with no solve), or
@@ -253,9 +255,8 @@ class BackwardEulerNewton:
         n = form.state_dim
         c0 = self._constant(x, u)
         xmax = _abs_max(x)
-        eps = torch.finfo(x.dtype).eps
-        floor = eps * dt * self.mass_bound * (self.A_norm + self.stencil_norm * xmax)
-        tol = torch.clamp(floor, min=newton_tol) * (1.0 + xmax)
+        tol = newton_tolerance(newton_tol, xmax,
+                               dt * self.mass_bound * (self.A_norm + self.stencil_norm * xmax))
         cur, trial = 0, 1
         start = self._pad[cur][:, 1:n + 1]
         if guess is None and previous:
