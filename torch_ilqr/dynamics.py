@@ -70,6 +70,8 @@ class DiscreteDynamics(nn.Module):
     # (..., n, n), its Jacobian dF/dx at a nearby point: the solver's forward pass then passes
     # its linear prediction X_{k+1} + A_k δx + B_k δu and A_k.
     accepts_guess: bool = False
+    # True when step() takes ``previous`` (earlier states, newest first) for its Newton start
+    accepts_history: bool = False
 
     # -- the map -------------------------------------------------------------------------
     def step(self, x: Tensor, u: Tensor, guess: Tensor | None = None,
@@ -160,9 +162,11 @@ class DiscretizedSystem(DiscreteDynamics):
     ):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-        for attr in ("state_dim", "control_dim"):
-            if not hasattr(system, attr):
-                raise ValueError(f"system must have attribute {attr!r} (a ControlSystem)")
+        from torch_ilqr.systems.base import ControlSystem  # (systems import this module)
+        if not isinstance(system, ControlSystem):
+            raise ValueError(f"system must be a torch_ilqr.systems.ControlSystem (subclass "
+                             f"it: it declares the fast paths discretize uses), got "
+                             f"{type(system).__name__}")
         super().__init__(state_dim=system.state_dim, control_dim=system.control_dim)
         self.system = system
         self.dt = check_positive(dt, "dt")
@@ -174,9 +178,8 @@ class DiscretizedSystem(DiscreteDynamics):
         self.implicit_steps = 0
 
     def _descriptor(self):
-        """The system's descriptor form (capability hook), or None for a dense system."""
-        hook = getattr(self.system, "descriptor_form", None)
-        return hook() if callable(hook) else None
+        """The system's descriptor form, or None for a dense system."""
+        return self.system.descriptor_form()
 
     def extra_repr(self) -> str:
         return f"dt={self.dt}, method={self.method!r}"
@@ -186,11 +189,12 @@ class DiscretizedSystem(DiscreteDynamics):
         return self.method == "backward_euler"
 
     def select(self, idx: Tensor) -> DiscretizedSystem:
-        if not hasattr(self.system, "select"):
+        system = self.system.select(idx)
+        if system is self.system:
             return self
         new = copy.copy(self)
         new._modules = dict(self._modules)
-        new._modules["system"] = self.system.select(idx)
+        new._modules["system"] = system
         return new
 
     def _fjac(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
@@ -378,10 +382,9 @@ class DiscretizedSystem(DiscreteDynamics):
     def sparse_linearize(self, X: Tensor, U: Tensor):
         """Explicit Euler of a system with ``sparse_jacobians(x, u)`` (e.g. a
         ``QuadraticSystem`` with a sparse quadratic term): A_k = I + dt f_x on f_x's pattern."""
-        sparse = getattr(self.system, "sparse_jacobians", None)
-        if self.method != "euler" or sparse is None:
+        if self.method != "euler":
             return None
-        found = sparse(X[..., :U.shape[-2], :], U)
+        found = self.system.sparse_jacobians(X[..., :U.shape[-2], :], U)
         if found is None:
             return None
         pattern, fx, fu = found
@@ -404,7 +407,7 @@ class DiscretizedSystem(DiscreteDynamics):
             fx, fu = self._fjac(x, u)
             return eye + dt * fx, dt * fu
         if self.method == "rk4":
-            if getattr(self.system, "analytic_jacobians", False):
+            if self.system.analytic_jacobians:
                 return self._rk4_chain_jacobians(x, u)
             return autograd_jacobians(self.step, x, u)
         if x_next is None:

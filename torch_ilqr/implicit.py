@@ -29,6 +29,7 @@ from torch_ilqr._sparse import SparseMatrix, to_dense
 from torch_ilqr.autodiff_cost import AutodiffCost
 from torch_ilqr.bounds import ControlBounds
 from torch_ilqr.cost import QuadraticCost
+from torch_ilqr.dynamics import DiscretizedSystem
 from torch_ilqr.lqr import Jacobians, _backward
 from torch_ilqr.result import ILQRResult, Status
 
@@ -103,7 +104,7 @@ def step_surrogate(dynamics, X: Tensor, U: Tensor, A: Tensor):
     r(y) = y − x − dt f(y, u) and A* = dx⁺/dx = (I − dt f_y)⁻¹ at the solution: each step
     multiplies the error by O(ε), so the result is y(x, u) + O(ε³).
     """
-    if getattr(dynamics, "method", None) != "backward_euler":
+    if not _discretized(dynamics, "backward_euler"):
         return dynamics.step
     if dynamics._descriptor() is not None:
         raise NotImplementedError("gradients through a sparse descriptor system's backward "
@@ -197,8 +198,12 @@ def _curvature(phi, Xk: Tensor, Uk: Tensor, lam: Tensor) -> Tensor:
 def _quadratic_step(dynamics) -> bool:
     """True when the step is a polynomial of degree <= 2 in (x, u): explicit Euler of a
     system that declares ``quadratic_vector_field`` (its Lagrangian curvature is constant)."""
-    return (getattr(dynamics, "method", None) == "euler"
-            and bool(getattr(getattr(dynamics, "system", None), "quadratic_vector_field", False)))
+    return _discretized(dynamics, "euler") and dynamics.system.quadratic_vector_field
+
+
+def _discretized(dynamics, method: str) -> bool:
+    """Whether ``dynamics`` is a ``DiscretizedSystem`` stepped by ``method``."""
+    return isinstance(dynamics, DiscretizedSystem) and dynamics.method == method
 
 
 def _dense(M) -> Tensor:

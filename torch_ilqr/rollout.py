@@ -162,7 +162,7 @@ def simulate(dynamics: DiscreteDynamics, x0, policy: AffinePolicy, *,
     U = x0.new_empty(Bt, N, m)
     x = x0
     X[:, 0] = x
-    history = getattr(dynamics, "accepts_history", False)  # implicit steps start better
+    history = dynamics.accepts_history  # implicit steps start better
     for k in range(N):
         u = policy.control(k, None if policy.is_open_loop else observe(x)).expand(Bt, m)
         if noise is not None:

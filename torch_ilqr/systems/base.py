@@ -6,6 +6,9 @@ including none.  Jacobians: f_x (..., n, n), f_u (..., n, m).
 
 from __future__ import annotations
 
+import difflib
+import warnings
+
 from torch import Tensor, nn
 
 from torch_ilqr.jacobians import autograd_jacobians
@@ -20,7 +23,29 @@ class ControlSystem(nn.Module):
     dims.
     """
 
-    analytic_jacobians: bool = False
+    # fast paths ``DiscretizedSystem`` and the implicit gradients call directly (override them)
+    analytic_jacobians: bool = False  # ``jacobians`` is exact and cheap: RK4 chains it
+    quadratic_vector_field: bool = False  # f is a polynomial of degree <= 2 in (x, u)
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        _warn_near_misses(cls)
+
+    def descriptor_form(self):
+        """The ``DescriptorQuadraticSystem`` that backward Euler steps in O(n), or None (the
+        default: a dense system)."""
+        return None
+
+    def sparse_jacobians(self, x: Tensor, u: Tensor):
+        """(pattern, f_x on it (..., nnz), f_u (..., n, m)) where f_x has a known sparsity
+        pattern (explicit Euler then hands the compiled backward pass CSC Jacobians), or None
+        (the default)."""
+        return None
+
+    def select(self, idx: Tensor) -> ControlSystem:
+        """The system of batch members ``idx``: self (the default: one model shared by every
+        member); a per-member system returns its members' models."""
+        return self
 
     def __init__(self, state_dim: int, control_dim: int):
         super().__init__()
@@ -40,3 +65,20 @@ class ControlSystem(nn.Module):
 
     def extra_repr(self) -> str:
         return f"state_dim={self.state_dim}, control_dim={self.control_dim}"
+
+
+CAPABILITIES = ("analytic_jacobians", "quadratic_vector_field", "descriptor_form",
+                "sparse_jacobians", "select")
+
+
+def _warn_near_misses(cls) -> None:
+    """Warn where a subclass defines a name close to a capability's but not it (a typo would
+    silently keep the default, e.g. ``sparse_jacobian``)."""
+    for name in vars(cls):
+        if name in CAPABILITIES or name.startswith("__"):
+            continue
+        close = difflib.get_close_matches(name, CAPABILITIES, n=1, cutoff=0.85)
+        if close:
+            warnings.warn(f"{cls.__name__}.{name} is not a ControlSystem capability; did you "
+                          f"mean {close[0]!r}? (as spelled, the default is used)",
+                          UserWarning, stacklevel=3)
