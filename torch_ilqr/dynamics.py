@@ -24,6 +24,21 @@ StepFn = Callable[[Tensor, Tensor], Tensor]
 JacobianFn = Callable[[Tensor, Tensor], tuple[Tensor, Tensor]]
 
 
+# terms of a backward-Euler residual r = y − x − dt f(y, u) each rounded once: y, x, dt f
+RESIDUAL_TERMS = 3.0
+
+
+def newton_tolerance(newton_tol: float, xmax: Tensor, jacobian_bound: Tensor | float = 0.0
+                     ) -> Tensor:
+    """Per-member Newton tolerance (...,) on max|r| for backward Euler, from xmax = max|x|
+    (...,): max(newton_tol, floor) (1 + max|x|) with the rounding floor of r in x's dtype,
+    floor = eps (RESIDUAL_TERMS + ``jacobian_bound``), ``jacobian_bound`` a bound on
+    ‖dt ∂f/∂y‖∞ (the rounding of dt f(y, u) amplified; 0 where none is known yet)."""
+    floor = torch.finfo(xmax.dtype).eps * (RESIDUAL_TERMS + jacobian_bound)
+    return torch.clamp(torch.as_tensor(floor, dtype=xmax.dtype, device=xmax.device),
+                       min=newton_tol) * (1.0 + xmax)
+
+
 class DiscreteDynamics(nn.Module):
     """A discrete-time map ``step_fn(x, u) -> x_next``, batched over leading dims.
 
@@ -55,6 +70,8 @@ class DiscreteDynamics(nn.Module):
     # (..., n, n), its Jacobian dF/dx at a nearby point: the solver's forward pass then passes
     # its linear prediction X_{k+1} + A_k δx + B_k δu and A_k.
     accepts_guess: bool = False
+    # True when step() takes ``previous`` (earlier states, newest first) for its Newton start
+    accepts_history: bool = False
 
     # -- the map -------------------------------------------------------------------------
     def step(self, x: Tensor, u: Tensor, guess: Tensor | None = None,
@@ -145,9 +162,11 @@ class DiscretizedSystem(DiscreteDynamics):
     ):
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-        for attr in ("state_dim", "control_dim"):
-            if not hasattr(system, attr):
-                raise ValueError(f"system must have attribute {attr!r} (a ControlSystem)")
+        from torch_ilqr.systems.base import ControlSystem  # (systems import this module)
+        if not isinstance(system, ControlSystem):
+            raise ValueError(f"system must be a torch_ilqr.systems.ControlSystem (subclass "
+                             f"it: it declares the fast paths discretize uses), got "
+                             f"{type(system).__name__}")
         super().__init__(state_dim=system.state_dim, control_dim=system.control_dim)
         self.system = system
         self.dt = check_positive(dt, "dt")
@@ -159,9 +178,8 @@ class DiscretizedSystem(DiscreteDynamics):
         self.implicit_steps = 0
 
     def _descriptor(self):
-        """The system's descriptor form (capability hook), or None for a dense system."""
-        hook = getattr(self.system, "descriptor_form", None)
-        return hook() if callable(hook) else None
+        """The system's descriptor form, or None for a dense system."""
+        return self.system.descriptor_form()
 
     def extra_repr(self) -> str:
         return f"dt={self.dt}, method={self.method!r}"
@@ -171,11 +189,12 @@ class DiscretizedSystem(DiscreteDynamics):
         return self.method == "backward_euler"
 
     def select(self, idx: Tensor) -> DiscretizedSystem:
-        if not hasattr(self.system, "select"):
+        system = self.system.select(idx)
+        if system is self.system:
             return self
         new = copy.copy(self)
         new._modules = dict(self._modules)
-        new._modules["system"] = self.system.select(idx)
+        new._modules["system"] = system
         return new
 
     def _fjac(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
@@ -247,7 +266,7 @@ class DiscretizedSystem(DiscreteDynamics):
 
         y = x + dt * f(x, u) if guess is None else guess
         r, rmax = residual(y)
-        tol = self.newton_tol * (1.0 + torch.linalg.vector_norm(x, float("inf"), dim=-1))
+        tol = newton_tolerance(self.newton_tol, torch.linalg.vector_norm(x, float("inf"), dim=-1))
         # NaN compares false below: a non-finite member counts as done (it cannot recover)
         if nominal_A is not None:  # chord steps; any member whose residual grows ends them
             for _ in range(self.chord_steps):
@@ -265,13 +284,19 @@ class DiscretizedSystem(DiscreteDynamics):
 
     def _newton(self, x, u, y, r, rmax, tol, residual) -> Tensor:
         """Newton steps from y; a member whose step does not reduce max|r| switches to
-        Levenberg–Marquardt steps (JᵀJ + λI) δ = −Jᵀr with λ adapted per member."""
+        Levenberg–Marquardt steps (JᵀJ + λI) δ = −Jᵀr with λ adapted per member.  ``tol``
+        (``newton_tolerance``) is raised to the rounding floor each Jacobian shows."""
         eye = torch.eye(x.shape[-1], dtype=x.dtype, device=x.device)
+        xmax = torch.linalg.vector_norm(x, float("inf"), dim=-1)
         lam = None
         for _ in range(self.newton_max_iter):
             if not bool((rmax > tol).any()):
                 break
-            J = eye - self.dt * self._fjac(y, u)[0]
+            dtfx = self.dt * self._fjac(y, u)[0]
+            J = eye - dtfx
+            # the rounding floor of r grows with ‖dt f_y‖∞: raise tol to it
+            bound = torch.linalg.matrix_norm(dtfx, float("inf"))
+            tol = torch.maximum(tol, newton_tolerance(self.newton_tol, xmax, bound))
             if lam is None:
                 delta = torch.linalg.solve(J, r.unsqueeze(-1)).squeeze(-1)
             else:
@@ -357,10 +382,9 @@ class DiscretizedSystem(DiscreteDynamics):
     def sparse_linearize(self, X: Tensor, U: Tensor):
         """Explicit Euler of a system with ``sparse_jacobians(x, u)`` (e.g. a
         ``QuadraticSystem`` with a sparse quadratic term): A_k = I + dt f_x on f_x's pattern."""
-        sparse = getattr(self.system, "sparse_jacobians", None)
-        if self.method != "euler" or sparse is None:
+        if self.method != "euler":
             return None
-        found = sparse(X[..., :U.shape[-2], :], U)
+        found = self.system.sparse_jacobians(X[..., :U.shape[-2], :], U)
         if found is None:
             return None
         pattern, fx, fu = found
@@ -383,7 +407,7 @@ class DiscretizedSystem(DiscreteDynamics):
             fx, fu = self._fjac(x, u)
             return eye + dt * fx, dt * fu
         if self.method == "rk4":
-            if getattr(self.system, "analytic_jacobians", False):
+            if self.system.analytic_jacobians:
                 return self._rk4_chain_jacobians(x, u)
             return autograd_jacobians(self.step, x, u)
         if x_next is None:
