@@ -11,6 +11,7 @@ from torch_ilqr.systems.quadratic import (
     ReducedQuadraticSystem,
     SparseQuadraticTerm,
 )
+from torch_ilqr.systems.sparse_quadratic import DescriptorModel, SparseQuadraticSystem
 from torch_ilqr.systems.stacked import StackedQuadraticSystem
 from torch_ilqr.systems.toys import LinearStateQuadraticControl, QuadraticStateLinearControl
 from torch_ilqr.systems.two_link_arm import TwoLinkArm
@@ -20,12 +21,14 @@ __all__ = [
     "Burgers",
     "ControlSystem",
     "DenseQuadraticTerm",
+    "DescriptorModel",
     "InvertedPendulum",
     "LinearStateQuadraticControl",
     "PeriodicStencilTerm",
     "QuadraticStateLinearControl",
     "QuadraticSystem",
     "QuadraticTerm",
+    "SparseQuadraticSystem",
     "SparseQuadraticTerm",
     "StackedQuadraticSystem",
     "ReducedQuadraticSystem",
