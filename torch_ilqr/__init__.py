@@ -1,6 +1,6 @@
 """torch_ilqr: batched iterative LQR with balanced-truncation model reduction."""
 
-from torch_ilqr import disturbances, implicit, problems, reduction, systems
+from torch_ilqr import disturbances, implicit, problems, problems_fem, reduction, systems
 from torch_ilqr.autodiff_cost import AutodiffCost
 from torch_ilqr.box_qp import BoxQPResult, box_qp
 from torch_ilqr.coarse_to_fine import CoarseToFineResult, coarse_to_fine, interpolate_controls
@@ -47,6 +47,7 @@ __all__ = [
     "lqr",
     "multistart",
     "problems",
+    "problems_fem",
     "reduction",
     "riccati_step",
     "systems",
