@@ -11,7 +11,10 @@ Two modes (``MODES``):
       iteration, linear convergence at rate ~‖M₀⁻¹ dt J_q‖); a member whose increments stop
       contracting restarts with full Newton;
   "newton": one LU of M(y) per iteration and member (quadratic convergence).
-DEFAULT_MODE is the faster on the 2-D Burgers benchmark (benchmarks/bench_sparse_models.py).
+DEFAULT_MODE is "newton", the faster on the 2-D Burgers benchmark (benchmarks/
+bench_sparse_models.py, 100 steps, dt = 0.01, ν = 0.01, loaded 2-core machine): n = 10⁴ took
+20 s with 290 Newton iterations against 32 s and 2994 chord iterations (195 fallbacks to Newton)
+simplified; at n = 961, 3.7 s against 8.5 s.  The chord rate is poor when convection dominates.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ if TYPE_CHECKING:
     from torch_ilqr.systems.sparse_quadratic import SparseQuadraticSystem
 
 MODES = ("simplified", "newton")
-DEFAULT_MODE = "simplified"
+DEFAULT_MODE = "newton"
 
 # polynomial extrapolation from x_k, x_{k-1}, ..., x_{k-d} to x_{k+1}, by degree d
 _EXTRAPOLATION = {1: (2.0, -1.0), 2: (3.0, -3.0, 1.0), 3: (4.0, -6.0, 4.0, -1.0)}
@@ -189,7 +192,8 @@ class SparseBackwardEulerNewton:
                 estimate = np.where(theta < 1, theta / (1 - theta) * dmax, np.inf)
             finite = np.isfinite(dmax) & np.isfinite(Y[:, idx]).all(axis=0)
             conv = finite & ((dmax <= tol[idx]) | (estimate <= tol[idx]))
-            stop = conv | ~finite | ((theta >= 1) if simplified else False)
+            stalled = np.isfinite(prev[idx]) & (theta >= 1) if simplified else False
+            stop = conv | ~finite | stalled
             done[idx[conv]] = True
             active[idx[stop]] = False
             prev[idx] = dmax
