@@ -198,3 +198,16 @@ def test_non_convergence_gives_nan_not_garbage():
     dyn = ti.discretize(s, 1.0, "backward_euler", newton_max_iter=2)
     y = dyn.step(10.0 * torch.ones(N, dtype=torch.float64), torch.zeros(M, dtype=torch.float64))
     assert torch.isnan(y).all()
+
+
+def test_simplified_newton_converges_without_falling_back_on_a_mild_model():
+    A, H, B, C, E = random_model()
+    s = SparseQuadraticSystem(A, 0.1 * H, B, C, E=E)
+    newton = SparseBackwardEulerNewton(s, 0.01, mode="simplified")
+    s._newton = ((0.01, "auto"), newton)
+    dyn = ti.discretize(s, 0.01, "backward_euler")
+    X = dyn.rollout(0.1 * torch.ones(N, dtype=torch.float64),
+                    torch.zeros(5, M, dtype=torch.float64))
+    assert torch.isfinite(X).all()
+    assert newton.factorizations == 0  # the chord iteration alone converged
+    assert newton.solves > 0
