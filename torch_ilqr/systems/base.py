@@ -82,3 +82,24 @@ def _warn_near_misses(cls) -> None:
             warnings.warn(f"{cls.__name__}.{name} is not a ControlSystem capability; did you "
                           f"mean {close[0]!r}? (as spelled, the default is used)",
                           UserWarning, stacklevel=3)
+
+
+class DescriptorModel(ControlSystem):
+    """E xdot = f(x, u) with a sparse E, stepped without dense n x n matrices.
+
+    Subclasses implement ``rhs(x, u)`` (..., n), ``apply_mass_inverse(v)`` (..., n),
+    ``output(x)`` (..., p), ``backward_euler_newton(dt, batch)``,
+    ``backward_euler_linearization(x_next, dt)`` and ``project(projection)``, and expose ``E``,
+    ``A_sparse`` (scipy.sparse (n, n)), ``F`` (n, m) and ``C_matrix`` (None for C = I).
+    """
+
+    analytic_jacobians = True
+    is_descriptor = True
+
+    def descriptor_form(self) -> DescriptorModel:
+        """The hook ``DiscretizedSystem`` looks for: the descriptor model to step (self)."""
+        return self
+
+    def forward(self, x: Tensor, u: Tensor) -> Tensor:
+        """xdot = E⁻¹ rhs(x, u) (..., n)."""
+        return self.apply_mass_inverse(self.rhs(x, u))

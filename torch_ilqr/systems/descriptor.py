@@ -35,7 +35,7 @@ from torch import Tensor
 from torch_ilqr._sparse import SparseMatrix
 from torch_ilqr._validation import as_tensor, check_finite, check_input, check_shape, to_numpy
 from torch_ilqr.systems.backward_euler import BackwardEulerLinearization, BackwardEulerNewton
-from torch_ilqr.systems.base import ControlSystem
+from torch_ilqr.systems.base import DescriptorModel
 from torch_ilqr.systems.cyclic import (
     CyclicFactor,
     CyclicTridiagonal,
@@ -58,7 +58,7 @@ def _diagonals(value, name: str, n: int | None, dtype, device) -> Tensor:
     return t
 
 
-class DescriptorQuadraticSystem(ControlSystem):
+class DescriptorQuadraticSystem(DescriptorModel):
     """E xdot = A x + N(x, x) + F u,  y = C x, all operations O(n) per sample.
 
     Args:

@@ -27,34 +27,13 @@ from torch import Tensor
 
 from torch_ilqr._sparse import SparseMatrix
 from torch_ilqr._validation import as_tensor, check_finite, check_input, check_shape, to_numpy
-from torch_ilqr.systems.base import ControlSystem
+from torch_ilqr.systems.base import DescriptorModel
 from torch_ilqr.systems.quadratic import QuadraticTerm, ReducedQuadraticSystem, SparseQuadraticTerm
 
 # dense Jacobians (``jacobians``, ``backward_euler_linearization(...).dense()``) up to this n
 DENSE_JACOBIAN_MAX = 4096
 # largest temporary of the chunked projection of H, in entries (2**22 float64 = 32 MiB)
 PROJECTION_CHUNK_ENTRIES = 2**22
-
-
-class DescriptorModel(ControlSystem):
-    """E xdot = f(x, u) with a sparse E, stepped without dense n x n matrices.
-
-    Subclasses implement ``rhs(x, u)`` (..., n), ``apply_mass_inverse(v)`` (..., n),
-    ``output(x)`` (..., p), ``backward_euler_newton(dt, batch)``,
-    ``backward_euler_linearization(x_next, dt)`` and ``project(projection)``, and expose ``E``,
-    ``A_sparse`` (scipy.sparse (n, n)), ``F`` (n, m) and ``C_matrix`` (None for C = I).
-    """
-
-    analytic_jacobians = True
-    is_descriptor = True
-
-    def descriptor_form(self) -> DescriptorModel:
-        """The hook ``DiscretizedSystem`` looks for: the descriptor model to step (self)."""
-        return self
-
-    def forward(self, x: Tensor, u: Tensor) -> Tensor:
-        """xdot = E⁻¹ rhs(x, u) (..., n)."""
-        return self.apply_mass_inverse(self.rhs(x, u))
 
 
 def as_scipy_sparse(value, name: str, shape: tuple | None = None) -> scipy.sparse.csr_matrix:
