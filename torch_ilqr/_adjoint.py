@@ -17,6 +17,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from torch_ilqr._linalg import symmetric_part
 from torch_ilqr.lqr import augment
 
 # m = 1 and 1 + n <= this: the batch-last closed-form Riccati step
@@ -70,8 +71,8 @@ def adjoint_lq(H: Tensor, HN: Tensor, A: Tensor, Bu: Tensor, gX: Tensor, gU: Ten
     n = gX.shape[-1]
     g = torch.cat([gX[:, :N], gU], dim=-1)
     if m == 1 and 1 + n <= SCALAR_CONTROL_MAX_STATE:
-        return _adjoint_scalar_control(H, HN, A, Bu, g, gX[:, N])
-    G, ok = _riccati_general(H, HN, A, Bu, g, gX[:, N])
+        return _adjoint_scalar_control(H, HN, A, Bu, g, gX[:, N])[:4]
+    G, ok, _ = _riccati_general(H, HN, A, Bu, g, gX[:, N])
     # closed loop w_x{k+1} = (A_k + B_k K_k) w_xk + B_k k_k
     P = small_matmul(Bu, G)
     wx = affine_sweep(P[..., 1:] + A, P[..., 0], gX.new_zeros(Bn, n))
@@ -101,18 +102,19 @@ def matvec(M: Tensor, v: Tensor) -> Tensor:
 
 
 def _terminal(HN: Tensor, gN: Tensor) -> Tensor:
-    """[[0, −ḡ_Nᵀ], [−ḡ_N, H_N]] (B, 1+n, 1+n)."""
+    """[[0, −ḡ_Nᵀ], [−ḡ_N, H_N]] (B, 1+n, 1+n), symmetric bit for bit."""
     Bn, n = gN.shape
     S = gN.new_zeros(Bn, 1 + n, 1 + n)
     S[:, 0, 1:] = -gN
     S[:, 1:, 0] = -gN
-    S[:, 1:, 1:] = HN
+    S[:, 1:, 1:] = symmetric_part(HN)
     return S
 
 
 def _riccati_general(H: Tensor, HN: Tensor, A: Tensor, Bu: Tensor, g: Tensor,
-                     gN: Tensor) -> tuple[Tensor, Tensor]:
-    """Gains [k | K] (B, N, m, 1+n) and ok (B,) of the augmented Riccati sweep
+                     gN: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Gains [k | K] (B, N, m, 1+n), ok (B,) and S_0 (B, 1+n, 1+n) of the augmented Riccati
+    sweep
     (``lqr.augmented_riccati_step`` without shift or box): with F̃ = augment(A_k, B_k) and
     L = [[0, −ḡ_kᵀ], [−ḡ_k, H_k]], H̃ = F̃ᵀ S F̃ + L, G = −Q_uu⁻¹ H̃_ux̃ and
     S ← H̃_x̃x̃ − H̃_ux̃ᵀ Q_uu⁻¹ H̃_ux̃, from S = [[0, −ḡ_Nᵀ], [−ḡ_N, H_N]].  g (B, N, n+m).
@@ -130,18 +132,20 @@ def _riccati_general(H: Tensor, HN: Tensor, A: Tensor, Bu: Tensor, g: Tensor,
         L[:, 1:, 0] = -g[:, k]
         Hk = torch.baddbmm(L, F.mT, S @ F)
         rhs = Hk[:, n1:, :n1]
-        chol, info = torch.linalg.cholesky_ex(Hk[:, n1:, n1:])
+        Quu = Hk[:, n1:, n1:]  # FᵀSF: symmetric up to rounding only
+        chol, info = torch.linalg.cholesky_ex(symmetric_part(Quu) if m > 1 else Quu)
         torch.cholesky_solve(rhs, chol, out=G[k])
         ok &= info == 0
         S = torch.baddbmm(Hk[:, :n1, :n1], rhs.mT, G[k], alpha=-1.0)
-        S = 0.5 * (S + S.mT)
-    return -G.transpose(0, 1), ok
+        S = symmetric_part(S)
+    return -G.transpose(0, 1), ok, S
 
 
 def _adjoint_scalar_control(H: Tensor, HN: Tensor, A: Tensor, Bu: Tensor, g: Tensor,
-                            gN: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """``adjoint_lq`` for m = 1 in a batch-last layout: every entry of the augmented matrices
-    F̃_k = augment(A_k, B_k), L_k = [[0, −ḡ_kᵀ], [−ḡ_k, H_k]] is a contiguous (B,) row, so
+                            gN: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """``adjoint_lq``'s outputs and S_0 (B, 1+n, 1+n) for m = 1 in a batch-last layout:
+    every entry of the augmented matrices F̃_k = augment(A_k, B_k),
+    L_k = [[0, −ḡ_kᵀ], [−ḡ_k, H_k]] is a contiguous (B,) row, so
     the products of the sweeps are broadcast multiplies and sums, the Riccati solve is a
     division (gains −h / q with h = H̃_ux̃, q = Q_uu) and S ← H̃_x̃x̃ − h hᵀ / q one ``addcmul``.
     The forward sweep runs on [1; w_x] with the closed loop F̃_k [I; G_k] (all steps at once),
@@ -168,7 +172,7 @@ def _adjoint_scalar_control(H: Tensor, HN: Tensor, A: Tensor, Bu: Tensor, g: Ten
         q[k] = Hk[n1, n1]
         torch.div(h, q[k], out=G[k])
         S = torch.addcmul(Hk[:n1, :n1], h.unsqueeze(1), G[k].unsqueeze(0), value=-1.0)
-        S = S.unsqueeze(2)
+        S = (S + S.transpose(0, 1)).mul_(0.5).unsqueeze(2)  # symmetric bit for bit
     closed = torch.addcmul(F[:, :, :n1], F[:, :, n1:], G.unsqueeze(1), value=-1.0).unbind(0)
     Z = A.new_empty(N + 1, n1, Bn)  # [1; w_x]
     Z[0, 0] = 1.0
@@ -184,4 +188,4 @@ def _adjoint_scalar_control(H: Tensor, HN: Tensor, A: Tensor, Bu: Tensor, g: Ten
     for k in range(N - 1, 0, -1):
         torch.add(c[k], (At[k].squeeze(1) * nu[k].unsqueeze(1)).sum(0), out=nu[k - 1])
     return (wx.contiguous(), wu.permute(2, 0, 1).contiguous(), nu.permute(2, 0, 1).contiguous(),
-            (q > 0).all(0))
+            (q > 0).all(0), S.squeeze(2).permute(2, 0, 1))

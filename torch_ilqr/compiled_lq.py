@@ -41,7 +41,7 @@ def _kernels(jit):
     # The helpers the kernels call are module globals, not closure variables: numba keys its
     # disk cache on the pickled closure cells, and a dispatcher pickles differently in every
     # process, so a kernel with helper cells would recompile (~10 s) in each one.
-    global _sparse_tmul, _riccati_step, _workspace
+    global _sparse_tmul, _symmetric_sum, _riccati_step, _workspace
 
     @_numba.inlined()
     def _sparse_tmul(ptr, row, Av, X, out):  # pragma: no cover - compiled
@@ -52,6 +52,16 @@ def _kernels(jit):
                 v, rp = Av[p], row[p]
                 for i in range(X.shape[1]):
                     out[j, i] += v * X[rp, i]
+
+    @_numba.inlined()
+    def _symmetric_sum(X, Y, out):  # pragma: no cover - compiled
+        # out = ½ ((X + Xᵀ) + (Y + Yᵀ)), X, Y (n, n): symmetric bit for bit whatever X and Y
+        # are (the two sums commute; a BLAS product Y = L Lᵀ may differ from Yᵀ in the last bit)
+        for i in range(X.shape[0]):
+            for j in range(i + 1):
+                v = 0.5 * ((X[i, j] + X[j, i]) + (Y[i, j] + Y[j, i]))
+                out[i, j] = v
+                out[j, i] = v
 
     @_numba.inlined()
     def _riccati_step(S, s, iS, j1, j0, d, bd, A, ba, ptr, row, Av, bv, Bu, b, t, Q, bq, R, br, tr,
@@ -209,12 +219,7 @@ def _kernels(jit):
                 if not blas:
                     for j in range(n):
                         P[i, j] += hai * Gt[a, 1 + j]
-        S0 = S[iS, j0]
-        for i in range(n):
-            for j in range(i + 1):
-                v = 0.5 * (P[i, j] + P[j, i] + Q[bq, i, j] + Q[bq, j, i])
-                S0[i, j] = v
-                S0[j, i] = v
+        _symmetric_sum(P, Q[bq], S[iS, j0])
         return True, d1, d2
 
     @jit
@@ -234,7 +239,7 @@ def _kernels(jit):
             bq, bf, br = min(b, Q.shape[0] - 1), min(b, Qf.shape[0] - 1), min(b, R.shape[0] - 1)
             per_step = R.shape[1] > 1
             s[b, N] = qN[b]
-            S[b, N] = Qf[bf]
+            S[b, N] = 0.5 * (Qf[bf] + Qf[bf].T)  # symmetric bit for bit
             good = True
             for t in range(N - 1, -1, -1):
                 tr = t if per_step else 0
@@ -296,8 +301,9 @@ def _kernels(jit):
 
 
     @jit
-    def riccati_sweep(A, ptr, row, Av, Bu, Q, R, Qf, q, r, qN, mu, G, d12, pd, finite
+    def riccati_sweep(A, ptr, row, Av, Bu, Q, R, Qf, q, r, qN, mu, G, d12, pd, finite, S0
                       ):  # pragma: no cover - compiled
+        # S0 (B, n, n) receives S_0 of each member, or has no rows: not wanted
         Bn, N, n, m = Bu.shape
         sparse = ptr.shape[0] > 0
         work = _workspace(n, m, Bu)
@@ -325,11 +331,15 @@ def _kernels(jit):
             if good:
                 d12[b, 0], d12[b, 1] = d1, d2
                 pd[b] = True
+                if S0.shape[0] > 0:
+                    S0[b] = Sb[0, 0]
                 finite[b] = np.isfinite(G[b]).all() and np.isfinite(d1 + d2)
             else:  # not positive definite: zero gains (NaN where Q_uu itself was not finite)
                 fill = 0.0 if np.isfinite(work[2]).all() and np.isfinite(R[br]).all() else np.nan
                 G[b] = fill
                 d12[b] = fill
+                if S0.shape[0] > 0:
+                    S0[b] = fill
                 pd[b] = False
                 finite[b] = fill == 0.0
 
@@ -441,7 +451,7 @@ def column_pattern(A: Tensor) -> ColumnPattern | None:
     return None if int(mask.sum()) > limit else ColumnPattern(mask)
 
 
-def riccati_backward(A, Bu, Q, R, Qf, q, r, qN, mu=None, pattern=None):
+def riccati_backward(A, Bu, Q, R, Qf, q, r, qN, mu=None, pattern=None, with_value=False):
     """iLQR's backward pass (no defects) by one compiled Riccati recursion per member.
 
     A (B, N, n, n), or with a ``ColumnPattern`` ``pattern`` its values on it (B, N, nnz);
@@ -450,7 +460,8 @@ def riccati_backward(A, Bu, Q, R, Qf, q, r, qN, mu=None, pattern=None):
     Levenberg–Marquardt shift (None: 0).  Returns G = [k | K] (B, N, m, 1+n), d1 = Σ kᵀQ_u
     and d2 = Σ kᵀQ_uu k (B,), pd (B,) (every Q_uu + shift positive definite; else that
     member's G is 0, NaN where Q_uu was not finite) and finite
-    (B,) (G, d1, d2 finite)."""
+    (B,) (G, d1, d2 finite); ``with_value``: also S_0 (B, n, n), the value Hessian at step 0
+    (symmetric bit for bit; 0 or NaN as G where a Q_uu was not positive definite)."""
     Bn, N, n, m = Bu.shape
     dt = np.float64 if Bu.dtype == torch.float64 else np.float32
     Qm, Qfm = (M if M.ndim == 3 else M.unsqueeze(0) for M in (Q, Qf))
@@ -466,6 +477,8 @@ def riccati_backward(A, Bu, Q, R, Qf, q, r, qN, mu=None, pattern=None):
     G = np.empty((Bn, N, m, 1 + n), dt)
     d12 = np.empty((Bn, 2), dt)
     pd, finite = np.empty(Bn, np.bool_), np.empty(Bn, np.bool_)
-    _kernels()[2](*sparse, *arrays, mu, G, d12, pd, finite)
+    S0 = np.empty((Bn if with_value else 0, n, n), dt)
+    _kernels()[2](*sparse, *arrays, mu, G, d12, pd, finite, S0)
     G, d12, pd, finite = (torch.from_numpy(a) for a in (G, d12, pd, finite))
-    return G, d12[:, 0], d12[:, 1], pd, finite
+    out = (G, d12[:, 0], d12[:, 1], pd, finite)
+    return (*out, torch.from_numpy(S0)) if with_value else out

@@ -167,6 +167,8 @@ def augmented_riccati_step(S: Tensor, F: Tensor, L: Tensor, mu: Tensor | None = 
     n1 = S.shape[-1]
     H = mm(F.mT, mm(S, F)) + L
     Hxx, Hu, Quu = _blocks(H, n1)
+    if Quu.shape[-1] > 1:  # FᵀSF is symmetric only up to rounding; Q_uu is factored as such
+        Quu = symmetric_part(Quu)
     Quu_reg = Quu if mu is None else levenberg_marquardt_shift(Quu, mu)
     if box is not None:
         return _boxed_step(Hxx, Hu, Quu, Quu_reg, box)
@@ -359,7 +361,7 @@ def _quadratic_models(cost: QuadraticCost, X: Tensor, U: Tensor, small: bool):
     S = X.new_zeros(Bn, 1 + n, 1 + n)
     S[:, 0, 1:] = sN
     S[:, 1:, 0] = sN
-    S[:, 1:, 1:] = to_dense(cost.Qf)
+    S[:, 1:, 1:] = symmetric_part(to_dense(cost.Qf))  # every S_k symmetric bit for bit
     return Ls, S
 
 
@@ -434,7 +436,7 @@ def lqr(A, B, Q, R, Qf, N: int) -> LQRSolution:
     lead = torch.broadcast_shapes(A.shape[:-3] if A.ndim > 2 else (), B.shape[:-3] if B.ndim > 2
                                   else ())
     S = Q.new_zeros(*lead, 1 + n, 1 + n)
-    S[..., 1:, 1:] = Qf
+    S[..., 1:, 1:] = symmetric_part(Qf)  # every P_k symmetric bit for bit
     L = stage_cost_matrix(Q, R)
     Ks, Ps = [], [S[..., 1:, 1:]]
     for k in reversed(range(N)):

@@ -100,9 +100,12 @@ def value_functions(A, Bu, d, Q, R, Qf, q, r, qN) -> tuple[Tensor, Tensor]:
     C = Bu @ RinvBr[..., :n]
     b = d - _mv(Bu, RinvBr[..., n])
     zeros = A.new_zeros(Bn, 1, n, 2 * n + 1)
-    steps = torch.cat([A, b.unsqueeze(-1), 0.5 * (C + C.mT), -q.unsqueeze(-1),
-                       _per_step(Q, Bn, N)], dim=-1)
-    last = torch.cat([zeros, -qN[:, None, :, None], _per_step(Qf, Bn, 1)], dim=-1)
+    # J of every element symmetric bit for bit (the scan's combine keeps it so): a weight
+    # formed by a BLAS product, L Lᵀ, may differ from its transpose in the last bit
+    steps = torch.cat([A, b.unsqueeze(-1), symmetric_part(C), -q.unsqueeze(-1),
+                       _per_step(symmetric_part(Q), Bn, N)], dim=-1)
+    last = torch.cat([zeros, -qN[:, None, :, None], _per_step(symmetric_part(Qf), Bn, 1)],
+                     dim=-1)
     (P,) = associative_scan(_combine, (torch.cat([steps, last], dim=1),), dim=1, reverse=True)
     _, _, _, eta, S = _unpack(P)
     return S, -eta.squeeze(-1)
