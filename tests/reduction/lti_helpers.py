@@ -33,6 +33,25 @@ def hankel_reference(A, B, C):
     return np.sort(np.sqrt(np.abs(np.linalg.eigvals(P @ Q))))[::-1]
 
 
+def hankel_rtol(A, B, C, sigma):
+    """Relative accuracy (same shape as sigma) to which Hankel singular values sigma of a
+    stable (A, B, C) computed from Lyapunov Gramians agree, from the problem's conditioning.
+
+    sigma_i^2 = lambda_i(P Q).  A backward-stable Lyapunov solve (Bartels-Stewart) gives P with
+    ||dP|| <~ kappa_L eps ||P||, kappa_L = ||A|| ||(I (x) A + A (x) I)^-1|| the Lyapunov
+    operator's condition number (Higham, Accuracy and Stability, ch. 16), and likewise Q; the
+    eigenvalues of P Q then move by <~ n kappa_L eps ||P|| ||Q|| (n: the length of the sums).
+    So d(sigma_i^2) <~ n kappa_L eps ||P|| ||Q||, i.e. d sigma_i / sigma_i <~ that / sigma_i^2
+    (the factor 1/2 of d sigma = d(sigma^2) / (2 sigma) covers the second computation)."""
+    n = A.shape[0]
+    P = scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T)
+    Q = scipy.linalg.solve_continuous_lyapunov(A.T, -C.T @ C)
+    lyapunov_operator = np.kron(np.eye(n), A) + np.kron(A, np.eye(n))
+    kappa = np.linalg.norm(A, 2) / np.linalg.svd(lyapunov_operator, compute_uv=False)[-1]
+    eps = np.finfo(np.float64).eps
+    return n * kappa * eps * np.linalg.norm(P, 2) * np.linalg.norm(Q, 2) / np.asarray(sigma) ** 2
+
+
 def periodic_diffusion(n: int, m: int):
     """A Burgers-like marginal system: A = -n^2 tridiag(-1, 2, -1) periodic (one exact zero
     eigenvalue, the mean mode), B = indicator columns of m equal blocks, C = I."""

@@ -11,6 +11,7 @@ from tests.reduction.lti_helpers import (
     assert_values_match,
     freqresp,
     hankel_reference,
+    hankel_rtol,
     hinf_on_grid,
     periodic_diffusion,
     random_stable,
@@ -182,7 +183,11 @@ def test_marginal_mode_kept_exactly():
     assert proj.num_exact == 1 and np.allclose(proj.exact_eigenvalues, 0.0, atol=1e-12)
     s = proj.singular_values
     assert s[0] == np.inf and np.isfinite(s[1:]).all()
-    assert_values_match(s[1:], hankel_reference(As, Bs, Cs), rtol=1e-10)
+    # every value to the accuracy the Gramians allow (``hankel_rtol``: n kappa_L eps ||P|| ||Q||
+    # / sigma_i^2 relative; 2e-13 for sigma_1, 7e-7 for sigma_7 = 5e-4 sigma_1): the reference
+    # and the ROM's values are computed in coordinates (T and a Schur basis) that differ
+    ref = hankel_reference(As, Bs, Cs)
+    np.testing.assert_array_less(np.abs(s[1:] - ref) / ref, hankel_rtol(As, Bs, Cs, ref))
     Ar, Br, Cr = proj.reduce(A, B, C)
     assert np.abs(np.linalg.eigvals(Ar)).min() < 1e-12  # the integrator, exactly
     stable = balanced_truncation(As, Bs, Cs, 3)

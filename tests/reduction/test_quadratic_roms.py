@@ -208,11 +208,23 @@ def test_burgers_galerkin_pod_conserves_and_petrov_galerkin_does_not():
     Gr = fom.G.project(torch.from_numpy(proj.V), torch.from_numpy(proj.W)).numpy()
     x = rng.standard_normal((20, 8))
     assert relative_rate(Gr, x).max() <= 1e-13
-    A, B, C = (t.numpy() for t in (fom.A, fom.B, fom.C))
-    bt = reduction.balanced_truncation(A, B, C, 8)
-    Gb = fom.G.project(torch.from_numpy(bt.V), torch.from_numpy(bt.W)).numpy()
-    lifted = bt.V.T @ M @ bt.V                               # the FOM energy of V x_r
-    assert relative_rate(Gb, x, lifted).max() > 1e-2
-    assert relative_rate(Gb, x).max() > 1e-2
-    assert relative_rate(reduction.energy_preserving(Gb, lifted), x, lifted).max() <= 1e-12
-    assert relative_rate(reduction.energy_preserving(Gb), x).max() <= 1e-13
+    # Petrov-Galerkin BT.  Three input blocks: with two, both blocks are mirror images of
+    # themselves about one point, every reachable state is even about it, the quadratic term
+    # maps even states to odd ones and the (even) test basis annihilates it -- the ROM's
+    # quadratic term is zero up to rounding and its "energy rate" a ratio of rounding noise.
+    # Order 7 ends in a gap of the Hankel values (0.78 -> 0.15), so V, W are well determined;
+    # the states are projections Wᵀz of fixed FOM states, so the rates do not depend on the
+    # SVD's arbitrary column signs either: the rates below are properties of the model
+    # (0.64 and 0.53, reproduced to 1e-13 under 1e-15 perturbations of A and other BLAS paths),
+    # and non-conservation means a cosine >= 1e-2, far above the <= 1e-12 a conserving
+    # term leaves through rounding.
+    fom3 = Burgers(n=40, m=3)
+    A, B, C = (t.numpy() for t in (fom3.A, fom3.B, fom3.C))
+    bt = reduction.balanced_truncation(A, B, C, 7)
+    Gb = fom3.G.project(torch.from_numpy(bt.V), torch.from_numpy(bt.W)).numpy()
+    lifted = bt.V.T @ fom3.M.numpy() @ bt.V                  # the FOM energy of V x_r
+    xb = rng.standard_normal((20, 40)) @ bt.W
+    assert relative_rate(Gb, xb, lifted).max() > 1e-2
+    assert relative_rate(Gb, xb).max() > 1e-2
+    assert relative_rate(reduction.energy_preserving(Gb, lifted), xb, lifted).max() <= 1e-12
+    assert relative_rate(reduction.energy_preserving(Gb), xb).max() <= 1e-13
