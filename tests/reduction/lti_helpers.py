@@ -52,6 +52,13 @@ def hankel_rtol(A, B, C, sigma):
     return n * kappa * eps * np.linalg.norm(P, 2) * np.linalg.norm(Q, 2) / np.asarray(sigma) ** 2
 
 
+def assert_hankel_values(s, A, B, C):
+    """Hankel singular values s (descending) of a stable (A, B, C) against
+    ``hankel_reference``, each to its own accuracy ``hankel_rtol``."""
+    ref = hankel_reference(A, B, C)
+    np.testing.assert_array_less(np.abs(s - ref) / ref, hankel_rtol(A, B, C, ref))
+
+
 def periodic_diffusion(n: int, m: int):
     """A Burgers-like marginal system: A = -n^2 tridiag(-1, 2, -1) periodic (one exact zero
     eigenvalue, the mean mode), B = indicator columns of m equal blocks, C = I."""

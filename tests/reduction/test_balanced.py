@@ -8,10 +8,9 @@ import scipy.linalg
 import torch
 
 from tests.reduction.lti_helpers import (
+    assert_hankel_values,
     assert_values_match,
     freqresp,
-    hankel_reference,
-    hankel_rtol,
     hinf_on_grid,
     periodic_diffusion,
     random_stable,
@@ -92,7 +91,9 @@ def test_full_order_reproduces_transfer_function(kind, n, m, p):
 @pytest.mark.parametrize("n, m, p", SIZES)
 def test_hankel_values_match_scipy(n, m, p):
     A, B, C = random_stable(n, m, p, seed=30 + n)
-    assert_values_match(hankel_singular_values(A, B, C), hankel_reference(A, B, C), rtol=1e-8)
+    # each value to the accuracy the Gramians allow (``hankel_rtol``: 2e-14 to 3e-5 relative
+    # here, tighter than the former flat 1e-8 for the leading values)
+    assert_hankel_values(hankel_singular_values(A, B, C), A, B, C)
 
 
 @pytest.mark.parametrize("n, m, p", SIZES)
@@ -186,8 +187,7 @@ def test_marginal_mode_kept_exactly():
     # every value to the accuracy the Gramians allow (``hankel_rtol``: n kappa_L eps ||P|| ||Q||
     # / sigma_i^2 relative; 2e-13 for sigma_1, 7e-7 for sigma_7 = 5e-4 sigma_1): the reference
     # and the ROM's values are computed in coordinates (T and a Schur basis) that differ
-    ref = hankel_reference(As, Bs, Cs)
-    np.testing.assert_array_less(np.abs(s[1:] - ref) / ref, hankel_rtol(As, Bs, Cs, ref))
+    assert_hankel_values(s[1:], As, Bs, Cs)
     Ar, Br, Cr = proj.reduce(A, B, C)
     assert np.abs(np.linalg.eigvals(Ar)).min() < 1e-12  # the integrator, exactly
     stable = balanced_truncation(As, Bs, Cs, 3)
