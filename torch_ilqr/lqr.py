@@ -18,6 +18,7 @@ from torch_ilqr import compiled_lq
 from torch_ilqr._linalg import mm, symmetric_part
 from torch_ilqr._sparse import to_dense
 from torch_ilqr._validation import as_tensor, check_psd
+from torch_ilqr.autodiff_cost import AutodiffCost
 from torch_ilqr.box_qp import box_qp, free_solve
 from torch_ilqr.cost import QuadraticCost
 
@@ -297,7 +298,7 @@ def _backward(F: Jacobians, X: Tensor, U: Tensor, cost, mu: Tensor | None, box=N
         if compiled is not None:
             return compiled
     N = U.shape[1]
-    if hasattr(cost, "quadratize"):
+    if isinstance(cost, AutodiffCost):
         Ls, S = cost.quadratize(X, U)
         Ls = Ls.unbind(1)
     else:
@@ -321,7 +322,7 @@ def _compiled_backward(F: Jacobians, X, U, cost, mu, box, required: bool):
     """The compiled sweep's BackwardPass, or None where it does not apply (``required``: a
     ValueError saying why instead)."""
     unsupported = ("control bounds" if box is not None else
-                   "an AutodiffCost" if hasattr(cost, "quadratize") else None)
+                   "an AutodiffCost" if isinstance(cost, AutodiffCost) else None)
     if unsupported is not None:
         if required:
             raise ValueError(f'backward="compiled" solves the unbounded LQ step of a '

@@ -18,9 +18,10 @@ from torch import Tensor, nn
 from torch_ilqr import reduction
 from torch_ilqr._sparse import apply_rows, to_dense
 from torch_ilqr.cost import QuadraticCost
-from torch_ilqr.dynamics import DiscreteDynamics, discretize
+from torch_ilqr.dynamics import DiscreteDynamics, DiscretizedSystem, discretize
 from torch_ilqr.solver import ILQR
 from torch_ilqr.systems import Burgers, InvertedPendulum, StackedQuadraticSystem, TwoLinkArm
+from torch_ilqr.systems.base import ControlSystem
 
 
 @dataclass
@@ -59,8 +60,13 @@ class Problem:
         cost = QuadraticCost(s * c.Q, s * c.R, c.Qf, target=c.target,
                              running_target=c.running_target)
         dt = self.horizon * self.dt / int(N)
-        dynamics = discretize(self.system, dt, getattr(self.dynamics, "method", "rk4"))
+        dynamics = discretize(self.system, dt, _method_of(self.dynamics, "rk4"))
         return Problem(self.system, dynamics, cost, self.x0, int(N), dt)
+
+
+def _method_of(dynamics: DiscreteDynamics, default: str) -> str:
+    """The discretization method of ``dynamics`` (``default`` for a user's own step)."""
+    return dynamics.method if isinstance(dynamics, DiscretizedSystem) else default
 
 
 def _vec(values, dtype) -> Tensor:
@@ -134,7 +140,7 @@ def balance(problem: Problem, method: str = "bt", order: int = 5, *, solver: str
         raise ValueError(f"method must be one of {sorted(BALANCINGS)}, got {method!r}")
     system = problem.system
     kwargs = {"R": problem.cost.R.detach().cpu().numpy()} if method == "lqgbt" else {}
-    form = system.descriptor_form() if hasattr(system, "descriptor_form") else None
+    form = system.descriptor_form() if isinstance(system, ControlSystem) else None
     if form is not None:  # sparse: E x' = A x + F u, low-rank above LOW_RANK_MIN_STATES
         if form.C_matrix is None:
             raise ValueError("balance of a sparse model needs p << n outputs, but C is the "
@@ -180,8 +186,7 @@ def reduced_problem(problem: Problem, roms) -> Problem:
     rom_cost = QuadraticCost(restricted(cost.Q), cost.R, restricted(cost.Qf),
                              target=_restrict(cost.target, W), running_target=_restrict(
                                  cost.running_target, W))
-    method = getattr(problem.dynamics, "method", "backward_euler")
-    dynamics = discretize(rom, problem.dt, method)
+    dynamics = discretize(rom, problem.dt, _method_of(problem.dynamics, "backward_euler"))
     return Problem(rom, dynamics, rom_cost, rom.restrict(problem.x0), problem.horizon, problem.dt)
 
 
