@@ -24,8 +24,8 @@ import torch_ilqr as ti
 from benchmarks import problems as bp
 from benchmarks.solvers import mpc_solver
 from benchmarks.solvers.torch_ilqr_solver import build
-from torch_ilqr import implicit
 from torch_ilqr import problems as tp
+from torch_ilqr.solvers import implicit as implicit
 
 
 def rom_problem(horizon: int = 100) -> bp.Problem:

@@ -35,8 +35,8 @@ import time
 import torch
 
 import torch_ilqr as ti
-from torch_ilqr.lqr import backward_pass
-from torch_ilqr.parallel_lqr import solve_lq
+from torch_ilqr.lq.parallel import solve_lq
+from torch_ilqr.lq.riccati import backward_pass
 
 CASES = ("pendulum", "pendulum_b1024", "rom5", "mpc_rom5", "fom101")
 MODES = {"sequential": {"time_parallel": False},

@@ -1,9 +1,9 @@
-"""The adjoint LQ sweeps (torch_ilqr/_adjoint.py) against a dense solve of the KKT system."""
+"""The adjoint LQ sweeps (torch_ilqr/lq/adjoint.py) against a dense solve of the KKT system."""
 
 import pytest
 import torch
 
-from torch_ilqr import _adjoint
+from torch_ilqr.lq import adjoint as _adjoint
 
 
 def _problem(Bn, N, n, m, seed=0):

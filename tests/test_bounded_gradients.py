@@ -1,12 +1,13 @@
 """Implicit gradients through solves with control bounds: active controls are fixed and the
-adjoint LQ drops them (torch_ilqr/implicit.py, docs/differentiable.md)."""
+adjoint LQ drops them (torch_ilqr/solvers/implicit.py, docs/differentiable.md)."""
 
 import torch
 from torch import nn
 
 import torch_ilqr as ti
 from tests.test_implicit import _polish, check_fd
-from torch_ilqr import implicit, problems
+from torch_ilqr import problems
+from torch_ilqr.solvers import implicit as implicit
 
 TOL = dict(tol=1e-13, line_search=True, max_iter=500)
 UMAX = 8.0  # the unbounded swing-up peaks at |u| = 14.7: bounds active on 30 of 40 steps

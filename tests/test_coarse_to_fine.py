@@ -1,11 +1,11 @@
-"""Coarse-to-fine time grids (torch_ilqr.coarse_to_fine), on an ODE and on eq. (2.26)."""
+"""Coarse-to-fine time grids (torch_ilqr.control.coarse_to_fine), on an ODE and on eq. (2.26)."""
 
 import pytest
 import torch
 
 import torch_ilqr as ti
 from tests.beyond_helpers import one_thread  # noqa: F401 (autouse)
-from torch_ilqr.coarse_to_fine import coarse_to_fine, interpolate_controls
+from torch_ilqr.control.coarse_to_fine import coarse_to_fine, interpolate_controls
 
 
 def test_zoh_repeats_and_linear_is_exact_on_affine_controls():

@@ -10,9 +10,9 @@ import torch
 import torch_ilqr as ti
 from tests.beyond_helpers import one_thread  # noqa: F401 (autouse)
 from tests.conftest import pendulum_problem
-from torch_ilqr import compiled_lq
-from torch_ilqr._sparse import ColumnPattern
-from torch_ilqr.lqr import Jacobians, _backward, backward_pass
+from torch_ilqr._internal.sparse import ColumnPattern
+from torch_ilqr.lq import compiled as compiled_lq
+from torch_ilqr.lq.riccati import Jacobians, _backward, backward_pass
 
 pytestmark = pytest.mark.skipif(not compiled_lq.available(), reason="numba is not installed")
 F64 = torch.float64

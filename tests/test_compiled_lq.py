@@ -1,4 +1,4 @@
-"""The compiled (numba) LQ recursion and linear recursion (``torch_ilqr.compiled_lq``) against
+"""The compiled (numba) LQ recursion and linear recursion (``torch_ilqr.lq.compiled``) against
 the scans they stand in for, and the time-parallel solver with either."""
 
 import pytest
@@ -7,10 +7,10 @@ import torch
 import torch_ilqr as ti
 from tests.beyond_helpers import one_thread, tiny_burgers  # noqa: F401 (one_thread: autouse)
 from tests.conftest import pendulum_problem
-from torch_ilqr import compiled_lq
-from torch_ilqr.parallel_box import control_gradient, restrict, solve_bounded_lq
-from torch_ilqr.parallel_lqr import solve_lq
-from torch_ilqr.time_parallel import TimeParallel
+from torch_ilqr.lq import compiled as compiled_lq
+from torch_ilqr.lq.parallel import solve_lq
+from torch_ilqr.lq.parallel_box import control_gradient, restrict, solve_bounded_lq
+from torch_ilqr.solvers.time_parallel import TimeParallel
 
 pytestmark = pytest.mark.skipif(not compiled_lq.available(), reason="numba is not installed")
 FIELDS = ("S", "s", "G", "dX", "dU", "model")

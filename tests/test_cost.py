@@ -88,7 +88,7 @@ def test_sparse_weight_must_be_symmetric_psd():
 def test_sparse_matvec_in_chunks_equals_one_product(monkeypatch):
     import scipy.sparse
 
-    from torch_ilqr import _sparse
+    from torch_ilqr._internal import sparse as _sparse
 
     S = scipy.sparse.random(30, 20, density=0.3, random_state=0, format="csr")
     M = _sparse.SparseMatrix.from_scipy(S)
@@ -105,7 +105,7 @@ def test_sparse_matvec_scipy_path_equals_autograd_path():
     through index_add_ (differentiable); same values, and the gradient is Sᵀ 1."""
     import scipy.sparse
 
-    from torch_ilqr import _sparse
+    from torch_ilqr._internal import sparse as _sparse
 
     S = scipy.sparse.random(25, 40, density=0.2, random_state=1, format="csr")
     M = _sparse.SparseMatrix.from_scipy(S)

@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from torch_ilqr.disturbances import smooth_periodic_fields
+from torch_ilqr.control.disturbances import smooth_periodic_fields
 
 
 def test_fields_are_periodic_smooth_and_of_the_requested_rms():

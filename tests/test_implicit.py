@@ -1,6 +1,6 @@
-"""Implicit gradients through ILQR.solve (torch_ilqr.implicit) against independent references:
-central finite differences of full re-solves (directional, h = 1e-5, rtol 1e-5), closed-form
-LQR gradients, torch.autograd.gradcheck, separate solves, unrolled autograd."""
+"""Implicit gradients through ILQR.solve (torch_ilqr.solvers.implicit) against independent
+references: central finite differences of full re-solves (directional, h = 1e-5, rtol 1e-5),
+closed-form LQR gradients, torch.autograd.gradcheck, separate solves, unrolled autograd."""
 
 from types import SimpleNamespace
 
@@ -9,7 +9,8 @@ import torch
 from torch import nn
 
 import torch_ilqr as ti
-from torch_ilqr import implicit, problems
+from torch_ilqr import problems
+from torch_ilqr.solvers import implicit as implicit
 
 TOL = dict(tol=1e-13, line_search=True, max_iter=300)
 

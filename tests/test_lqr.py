@@ -7,7 +7,7 @@ import torch
 
 import torch_ilqr as ti
 from tests.conftest import random_controllable
-from torch_ilqr.lqr import augment, augmented_riccati_step, stage_cost_matrix, stage_matrices
+from torch_ilqr.lq.riccati import augment, augmented_riccati_step, stage_cost_matrix, stage_matrices
 
 
 def thesis_riccati_step(S, s, A, B, Q, R, qx, ru, mu=None):

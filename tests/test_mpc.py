@@ -1,12 +1,12 @@
-"""Receding-horizon iLQR (torch_ilqr.mpc)."""
+"""Receding-horizon iLQR (torch_ilqr.control.mpc)."""
 
 import pytest
 import torch
 
 import torch_ilqr as ti
 from tests.beyond_helpers import lq_problem, one_thread, tiny_burgers_solution  # noqa: F401 (autouse)
-from torch_ilqr.mpc import MPC
-from torch_ilqr.rollout import AffinePolicy, simulate
+from torch_ilqr.control.mpc import MPC
+from torch_ilqr.control.rollout import AffinePolicy, simulate
 
 
 def test_interval_n_is_the_open_loop_solve():

@@ -66,11 +66,10 @@ def test_a_system_that_is_no_control_system_is_refused():
 
 def test_no_capability_is_looked_up_by_name():
     root = pathlib.Path(ti.__file__).parent
-    names = "|".join(CAPABILITIES + ("accepts_history", "running_params", "terminal_params"))
+    names = "|".join(CAPABILITIES + ("accepts_history", "running_params", "terminal_params",
+                                      "quadratize"))
     pattern = re.compile(rf"""(getattr|hasattr)\([^)]*["']({names})["']""")
-    mine = ["implicit.py", "dynamics.py", "rollout.py", "cost.py", "coarse_to_fine.py",
-            "mpc.py", "jacobians.py", *(f"systems/{p.name}" for p in (root / "systems").glob(
-                "*.py"))]
-    found = [f"{f}: {m.group(0)}" for f in mine for m in pattern.finditer(
-        (root / f).read_text())]
+    library = [f for f in root.rglob("*.py") if "experiment" not in f.relative_to(root).parts]
+    found = [f"{f.relative_to(root)}: {m.group(0)}" for f in library
+             for m in pattern.finditer(f.read_text())]
     assert not found, found

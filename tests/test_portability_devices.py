@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import torch
 
 import torch_ilqr as ti
-from torch_ilqr.coarse_to_fine import CoarseToFineResult, interpolate_controls
+from torch_ilqr.control.coarse_to_fine import CoarseToFineResult, interpolate_controls
 
 
 def test_work_is_computed_on_the_iterations_device():

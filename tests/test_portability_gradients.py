@@ -8,7 +8,7 @@ import torch
 
 import torch_ilqr as ti
 from tests.test_implicit import _loss, _loss_weights
-from torch_ilqr import implicit
+from torch_ilqr.solvers import implicit as implicit
 
 EPS32 = torch.finfo(torch.float32).eps
 N = 40

@@ -8,7 +8,7 @@ import scipy.sparse
 import torch
 
 import torch_ilqr as ti
-from torch_ilqr._validation import as_tensor, batch_inputs
+from torch_ilqr._internal.validation import as_tensor, batch_inputs
 
 EPS = np.finfo(np.float64).eps
 

@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from tests.beyond_helpers import one_thread  # noqa: F401 (autouse)
-from torch_ilqr import _adjoint, compiled_lq
-from torch_ilqr._sparse import ColumnPattern
-from torch_ilqr.lqr import lqr, riccati_step
-from torch_ilqr.parallel_lqr import solve_lq
+from torch_ilqr._internal.sparse import ColumnPattern
+from torch_ilqr.lq import adjoint as _adjoint
+from torch_ilqr.lq import compiled as compiled_lq
+from torch_ilqr.lq.parallel import solve_lq
+from torch_ilqr.lq.riccati import lqr, riccati_step
 
 F64 = torch.float64
 compiled = pytest.mark.skipif(not compiled_lq.available(), reason="numba is not installed")

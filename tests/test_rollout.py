@@ -1,11 +1,11 @@
-"""Closed-loop rollouts of time-varying affine policies (torch_ilqr.rollout)."""
+"""Closed-loop rollouts of time-varying affine policies (torch_ilqr.control.rollout)."""
 
 import pytest
 import torch
 
 import torch_ilqr as ti
 from tests.beyond_helpers import lq_problem, one_thread, smooth_perturbations, tiny_burgers_solution  # noqa: F401 (autouse)
-from torch_ilqr.rollout import AffinePolicy, simulate
+from torch_ilqr.control.rollout import AffinePolicy, simulate
 
 
 def test_open_loop_policy_is_the_plain_rollout():

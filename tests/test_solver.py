@@ -198,7 +198,7 @@ def test_per_step_jacobian_path_equals_the_precomputed_one(method, monkeypatch):
     solve = lambda: ti.ILQR(p.dynamics, p.cost, tol=1e-10, line_search=True).solve(  # noqa: E731
         x0, p.zero_controls())
     ref = solve()
-    monkeypatch.setattr(importlib.import_module("torch_ilqr.lqr"), "AUGMENT_ALL_MAX_ENTRIES",
+    monkeypatch.setattr(importlib.import_module("torch_ilqr.lq.riccati"), "AUGMENT_ALL_MAX_ENTRIES",
                         0)
     got = solve()
     torch.testing.assert_close(got.cost, ref.cost, rtol=1e-12, atol=0)

@@ -1,5 +1,5 @@
-"""Time-parallel iLQR (torch_ilqr.time_parallel) against the sequential solver, and its scans
-(torch_ilqr.scan, torch_ilqr.parallel_lqr) against loops and ti.lqr."""
+"""Time-parallel iLQR (torch_ilqr.solvers.time_parallel) against the sequential solver, and its
+scans (torch_ilqr.lq.scan, torch_ilqr.lq.parallel) against loops and ti.lqr."""
 
 import math
 
@@ -9,8 +9,8 @@ import torch
 import torch_ilqr as ti
 from tests.beyond_helpers import one_thread, tiny_burgers  # noqa: F401 (autouse)
 from tests.conftest import DEVICES, pendulum_problem
-from torch_ilqr import compiled_lq
-from torch_ilqr.parallel_lqr import solve_lq
+from torch_ilqr.lq import compiled as compiled_lq
+from torch_ilqr.lq.parallel import solve_lq
 
 
 # -- scans -----------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Control bounds in the time-parallel mode (torch_ilqr.parallel_box) against the sequential
+"""Control bounds in the time-parallel mode (torch_ilqr.lq.parallel_box) against the sequential
 box-DDP solver, single-shooting gradients by autograd (KKT) and separate solves."""
 
 import math
@@ -9,7 +9,7 @@ import torch
 import torch_ilqr as ti
 from tests.beyond_helpers import one_thread, tiny_burgers  # noqa: F401 (autouse)
 from tests.conftest import pendulum_problem
-from torch_ilqr.parallel_box import control_gradient
+from torch_ilqr.lq.parallel_box import control_gradient
 
 
 def _both(problem, x0, U0, lo, hi, tol=1e-10, **kwargs):

@@ -1,20 +1,26 @@
 """torch_ilqr: batched iterative LQR with balanced-truncation model reduction."""
 
-from torch_ilqr import disturbances, implicit, problems, problems_fem, reduction, systems
-from torch_ilqr.autodiff_cost import AutodiffCost
-from torch_ilqr.box_qp import BoxQPResult, box_qp
-from torch_ilqr.coarse_to_fine import CoarseToFineResult, coarse_to_fine, interpolate_controls
-from torch_ilqr.constrained import ConstrainedILQR, ConstrainedResult
-from torch_ilqr.cost import QuadraticCost
+from torch_ilqr import problems, problems_fem, reduction, systems
+from torch_ilqr.control import disturbances as disturbances
+from torch_ilqr.control.coarse_to_fine import (
+    CoarseToFineResult,
+    coarse_to_fine,
+    interpolate_controls,
+)
+from torch_ilqr.control.mpc import MPC, MPCResult
+from torch_ilqr.control.multistart import multistart
+from torch_ilqr.control.rollout import AffinePolicy, Rollout, simulate
+from torch_ilqr.costs.autodiff import AutodiffCost
+from torch_ilqr.costs.quadratic import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics, discretize
-from torch_ilqr.lqr import LQRSolution, backward_pass, lqr, riccati_step
-from torch_ilqr.mpc import MPC, MPCResult
-from torch_ilqr.multistart import multistart
-from torch_ilqr.result import ILQRResult, Status
-from torch_ilqr.rollout import AffinePolicy, Rollout, simulate
-from torch_ilqr.scan import affine_scan, associative_scan
-from torch_ilqr.solver import ILQR, forward_pass
-from torch_ilqr.time_parallel import TimeParallel
+from torch_ilqr.lq.box_qp import BoxQPResult, box_qp
+from torch_ilqr.lq.riccati import LQRSolution, backward_pass, lqr, riccati_step
+from torch_ilqr.lq.scan import affine_scan, associative_scan
+from torch_ilqr.solvers import implicit as implicit
+from torch_ilqr.solvers.constrained import ConstrainedILQR, ConstrainedResult
+from torch_ilqr.solvers.ilqr import ILQR, forward_pass
+from torch_ilqr.solvers.result import ILQRResult, Status
+from torch_ilqr.solvers.time_parallel import TimeParallel
 
 __all__ = [
     "ILQR",
@@ -44,6 +50,7 @@ __all__ = [
     "disturbances",
     "forward_pass",
     "implicit",
+    "lq",
     "lqr",
     "multistart",
     "problems",
@@ -53,3 +60,10 @@ __all__ = [
     "systems",
 ]
 __version__ = "0.1.0"
+
+import sys as _sys  # noqa: E402
+
+from torch_ilqr import lq  # noqa: E402  (the kernels tier: ti.lq.*)
+from torch_ilqr._internal.moved import keep_old_module_paths as _keep  # noqa: E402
+
+_keep(_sys.modules[__name__])

@@ -16,10 +16,10 @@ import torch
 from torch import Tensor, nn
 
 from torch_ilqr import reduction
-from torch_ilqr._sparse import apply_rows, to_dense
-from torch_ilqr.cost import QuadraticCost
+from torch_ilqr._internal.sparse import apply_rows, to_dense
+from torch_ilqr.costs.quadratic import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics, DiscretizedSystem, discretize
-from torch_ilqr.solver import ILQR
+from torch_ilqr.solvers.ilqr import ILQR
 from torch_ilqr.systems import Burgers, InvertedPendulum, StackedQuadraticSystem, TwoLinkArm
 from torch_ilqr.systems.base import ControlSystem
 

@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse
 import torch
 
-from torch_ilqr.cost import QuadraticCost
+from torch_ilqr.costs.quadratic import QuadraticCost
 from torch_ilqr.dynamics import discretize
 from torch_ilqr.problems import Problem
 from torch_ilqr.systems.sparse_quadratic import SparseQuadraticSystem

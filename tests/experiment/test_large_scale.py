@@ -125,7 +125,7 @@ def test_report_on_the_study(study, tmp_path):
 
 def test_cost_in_time_blocks_is_the_cost(monkeypatch):
     import torch_ilqr as ti
-    from torch_ilqr import cost as cost_module
+    from torch_ilqr.costs import quadratic as cost_module
     from torch_ilqr.experiment.large_scale import max_abs
 
     p = ti.problems.burgers(n=50, horizon=7, input_matrix="galerkin", outputs=5,

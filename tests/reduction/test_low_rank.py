@@ -16,8 +16,8 @@ import scipy.sparse.linalg
 from torch_ilqr.reduction import (
     ReductionWarning,
     balanced_truncation,
-    low_rank,
     lqg_balanced_truncation,
+    shifted_solves,
 )
 from torch_ilqr.reduction.large_scale import (
     low_rank_balanced_truncation,
@@ -428,7 +428,7 @@ def test_fast_path_bt_and_lqgbt_equal_the_splu_path(monkeypatch):
     results = {}
     for fast_path in (True, False):
         if not fast_path:
-            monkeypatch.setattr(low_rank, "_cyclic_diagonals", lambda *args: None)
+            monkeypatch.setattr(shifted_solves, "_cyclic_diagonals", lambda *args: None)
             assert not _ShiftedSolver(A, M).uses_fast_path
         results[fast_path] = [reduce(A, B, C, 5, E=M) for reduce in (
             low_rank_balanced_truncation, low_rank_lqg_balanced_truncation)]

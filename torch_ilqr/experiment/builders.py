@@ -13,6 +13,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 import torch_ilqr as ti
+from torch_ilqr.dynamics.thesis import ThesisLinearization
 from torch_ilqr.experiment.outputs import timed
 from torch_ilqr.experiment.progress import FanOut, IterationLines
 
@@ -48,27 +49,6 @@ def _named_key(message: str, kwargs: dict) -> str | None:
     """The config key a factory's error message starts with ("n must be ..."), if any."""
     head = message.split(" ", 1)[0].strip("`'\"")
     return head if head in kwargs else None
-
-
-class ThesisLinearization(ti.DiscreteDynamics):
-    """Ablation, not library: step as the wrapped dynamics, but linearize as
-    A_k = I + dt f_x(x_k, u_k), B_k = f_u (= B): dt is left out of B_k, as the published
-    Burgers numbers suggest the thesis did."""
-
-    def __init__(self, inner: ti.dynamics.DiscretizedSystem):
-        super().__init__(state_dim=inner.state_dim, control_dim=inner.control_dim)
-        self.inner = inner
-
-    def step(self, x, u):
-        return self.inner.step(x, u)
-
-    def step_jacobians(self, x, u, x_next=None):
-        fx, fu = self.inner.system.jacobians(x, u)
-        eye = torch.eye(self.state_dim, dtype=x.dtype, device=x.device)
-        return eye + self.inner.dt * fx, fu
-
-    def select(self, idx):
-        return ThesisLinearization(self.inner.select(idx))
 
 
 def dynamics_for(problem: ti.problems.Problem, solver_cfg: DictConfig) -> ti.DiscreteDynamics:

@@ -18,7 +18,7 @@ from omegaconf import DictConfig
 
 import torch_ilqr as ti
 from torch_ilqr import plotting
-from torch_ilqr.coarse_to_fine import coarse_to_fine
+from torch_ilqr.control.coarse_to_fine import coarse_to_fine
 from torch_ilqr.experiment.app import setup
 from torch_ilqr.experiment.builders import (
     METHOD_NAMES,

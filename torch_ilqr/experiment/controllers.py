@@ -14,6 +14,8 @@ from omegaconf import DictConfig
 from torch import Tensor
 
 import torch_ilqr as ti
+from torch_ilqr.control.mpc import MPC, MPCResult
+from torch_ilqr.control.rollout import AffinePolicy, Rollout, simulate
 from torch_ilqr.experiment.app import setup
 from torch_ilqr.experiment.builders import (
     build_problem,
@@ -24,8 +26,6 @@ from torch_ilqr.experiment.builders import (
     solve,
 )
 from torch_ilqr.experiment.outputs import Outputs, timed
-from torch_ilqr.mpc import MPC, MPCResult
-from torch_ilqr.rollout import AffinePolicy, Rollout, simulate
 
 CONTROLLERS = ("open_loop", "feedback", "mpc")
 LABELS = {"open_loop": "open loop (thesis)", "feedback": "ROM-gain feedback", "mpc": "MPC"}

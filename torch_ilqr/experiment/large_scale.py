@@ -41,11 +41,11 @@ from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
 
 import torch_ilqr as ti
+from torch_ilqr.control.rollout import AffinePolicy, simulate
 from torch_ilqr.experiment.app import setup
 from torch_ilqr.experiment.builders import build_problem, log, make_solver, methods_of, solve
 from torch_ilqr.experiment.outputs import Outputs, save_results
 from torch_ilqr.experiment.scaling.measure import peak_rss_gb
-from torch_ilqr.rollout import AffinePolicy, simulate
 
 STATM = Path("/proc/self/statm")
 PAGE_BYTES = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096

@@ -20,7 +20,7 @@ import torch
 from omegaconf import DictConfig
 
 import torch_ilqr as ti
-from torch_ilqr.disturbances import smooth_periodic_fields
+from torch_ilqr.control.disturbances import smooth_periodic_fields
 from torch_ilqr.experiment.builders import METHOD_NAMES, log
 from torch_ilqr.experiment.controllers import (
     CONTROLLERS,

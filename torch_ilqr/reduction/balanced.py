@@ -34,7 +34,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
-from torch_ilqr._validation import check_positive, warn_at_caller
+from torch_ilqr._internal.validation import check_positive, warn_at_caller
 from torch_ilqr.reduction._checks import as_matrix, check_order, check_spd, check_system
 from torch_ilqr.reduction.gramians import lyapunov_pair, psd_factor, solve_riccati
 from torch_ilqr.reduction.large_scale import (

@@ -32,7 +32,7 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from torch_ilqr._validation import check_positive, warn_at_caller
+from torch_ilqr._internal.validation import check_positive, warn_at_caller
 from torch_ilqr.reduction._checks import as_matrix, check_order, check_spd
 from torch_ilqr.reduction.low_rank import (
     as_sparse_square,

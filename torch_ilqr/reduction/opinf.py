@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from torch_ilqr._validation import warn_at_caller
+from torch_ilqr._internal.validation import warn_at_caller
 from torch_ilqr.reduction._checks import as_matrix
 from torch_ilqr.reduction.projection import ReductionWarning
 

@@ -22,7 +22,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse
 
-from torch_ilqr._validation import warn_at_caller
+from torch_ilqr._internal.validation import warn_at_caller
 from torch_ilqr.reduction._checks import as_matrix, check_order
 from torch_ilqr.reduction.projection import Projection, ReductionWarning
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse
 
-from torch_ilqr._validation import warn_at_caller
+from torch_ilqr._internal.validation import warn_at_caller
 from torch_ilqr.reduction._checks import as_matrix, check_order
 
 KINDS = ("bt", "lqgbt", "pod", "qbbt")

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from torch_ilqr._validation import check_positive
+from torch_ilqr._internal.validation import check_positive
 from torch_ilqr.reduction._checks import as_quadratic_tensor, check_order, check_system
 from torch_ilqr.reduction.balanced import _balance, _spectral_split, _warn_unstable
 from torch_ilqr.reduction.gramians import lyapunov_pair, psd_factor

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from torch_ilqr._validation import check_positive
+from torch_ilqr._internal.validation import check_positive
 from torch_ilqr.reduction._checks import as_matrix, check_system
 
 

@@ -1,4 +1,7 @@
-"""Continuous-time systems (``forward(x, u) -> xdot``) and the discrete toy maps of Sec. 2.4."""
+"""Continuous-time systems (``forward(x, u) -> xdot``).  A new model goes here.
+
+The discrete toy maps of Sec. 2.4 live in ``torch_ilqr.dynamics.toys`` (still reachable here
+by their names)."""
 
 from torch_ilqr.systems.base import ControlSystem, autograd_jacobians
 from torch_ilqr.systems.burgers import Burgers
@@ -13,7 +16,6 @@ from torch_ilqr.systems.quadratic import (
 )
 from torch_ilqr.systems.sparse_quadratic import DescriptorModel, SparseQuadraticSystem
 from torch_ilqr.systems.stacked import StackedQuadraticSystem
-from torch_ilqr.systems.toys import LinearStateQuadraticControl, QuadraticStateLinearControl
 from torch_ilqr.systems.two_link_arm import TwoLinkArm
 from torch_ilqr.systems.viscosity import ViscosityBatch
 
@@ -36,3 +38,11 @@ __all__ = [
     "ViscosityBatch",
     "autograd_jacobians",
 ]
+
+
+def __getattr__(name):  # the discrete toys, without a systems -> dynamics import at load
+    if name in ("LinearStateQuadraticControl", "QuadraticStateLinearControl"):
+        from torch_ilqr.dynamics import toys
+
+        return getattr(toys, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

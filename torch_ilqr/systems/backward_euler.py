@@ -6,18 +6,14 @@ by banded solves (``BackwardEulerLinearization``).  Built by ``DescriptorQuadrat
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 import torch
 from torch import Tensor
 
-from torch_ilqr.dynamics import newton_tolerance
+from torch_ilqr._internal.newton import newton_tolerance
 from torch_ilqr.systems import compiled
+from torch_ilqr.systems.base import DescriptorModel
 from torch_ilqr.systems.cyclic import CyclicTridiagonal, solve_cyclic_destroying
-
-if TYPE_CHECKING:
-    from torch_ilqr.systems.descriptor import DescriptorQuadraticSystem
 
 
 class BackwardEulerLinearization:
@@ -94,7 +90,7 @@ class BackwardEulerNewton:
     one difference and one sum).  ``solve`` runs the iteration (see its docstring).
     """
 
-    def __init__(self, form: DescriptorQuadraticSystem, dt: float, batch: int):
+    def __init__(self, form: DescriptorModel, dt: float, batch: int):
         self.form, self.dt, self.batch = form, float(dt), int(batch)
         n, like = form.state_dim, form.F
         self.M = (form.mass_matrix - dt * form.linear_part).diagonals.contiguous()

@@ -11,7 +11,7 @@ import warnings
 
 from torch import Tensor, nn
 
-from torch_ilqr.jacobians import autograd_jacobians
+from torch_ilqr._internal.jacobians import autograd_jacobians
 
 
 class ControlSystem(nn.Module):

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse
 import torch
 
-from torch_ilqr._validation import check_positive
+from torch_ilqr._internal.validation import check_positive
 from torch_ilqr.systems.base import ControlSystem
 from torch_ilqr.systems.descriptor import DescriptorQuadraticSystem
 from torch_ilqr.systems.quadratic import PeriodicStencilTerm, QuadraticSystem

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from torch_ilqr import _numba
+from torch_ilqr._internal import numba as _numba
 
 
 @_numba.kernels

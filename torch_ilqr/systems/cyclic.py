@@ -15,7 +15,7 @@ import scipy.sparse
 import torch
 from torch import Tensor
 
-from torch_ilqr._validation import to_numpy
+from torch_ilqr._internal.validation import to_numpy
 
 LOWER, DIAG, UPPER = 0, 1, 2
 

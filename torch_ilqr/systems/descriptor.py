@@ -32,8 +32,14 @@ import scipy.sparse
 import torch
 from torch import Tensor
 
-from torch_ilqr._sparse import SparseMatrix
-from torch_ilqr._validation import as_tensor, check_finite, check_input, check_shape, to_numpy
+from torch_ilqr._internal.sparse import SparseMatrix
+from torch_ilqr._internal.validation import (
+    as_tensor,
+    check_finite,
+    check_input,
+    check_shape,
+    to_numpy,
+)
 from torch_ilqr.systems.backward_euler import BackwardEulerLinearization, BackwardEulerNewton
 from torch_ilqr.systems.base import DescriptorModel
 from torch_ilqr.systems.cyclic import (

@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torch_ilqr._validation import as_tensor, check_shape
+from torch_ilqr._internal.validation import as_tensor, check_shape
 from torch_ilqr.systems.quadratic import ReducedQuadraticSystem, project_stencil
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torch_ilqr._validation import check_positive
+from torch_ilqr._internal.validation import check_positive
 from torch_ilqr.systems.base import ControlSystem
 
 

@@ -15,9 +15,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from torch_ilqr import compiled_lq
-from torch_ilqr._sparse import ColumnPattern
-from torch_ilqr._validation import as_tensor, check_finite, check_input, check_shape
+from torch_ilqr._internal.sparse import SPARSE_JACOBIAN_MAX_DENSITY, ColumnPattern
+from torch_ilqr._internal.validation import as_tensor, check_finite, check_input, check_shape
 from torch_ilqr.systems.base import ControlSystem
 
 # where a dense-only argument gets a sparse matrix: the model classes that stay sparse
@@ -306,7 +305,7 @@ class QuadraticSystem(ControlSystem):
         """(pattern, f_x on it (..., nnz), f_u (..., n, m)) with the ``ColumnPattern`` of A's
         and the quadratic term's nonzeros (and the diagonal), shared by every x; None when the
         term has no sparse Jacobian (``QuadraticTerm.jacobian_entries``) or f_x is denser than
-        ``compiled_lq.SPARSE_JACOBIAN_MAX_DENSITY``.  O(nnz) per sample instead of O(n²)."""
+        ``SPARSE_JACOBIAN_MAX_DENSITY``.  O(nnz) per sample instead of O(n²)."""
         self._check_input(x, "x", self.state_dim)
         self._check_input(u, "u", self.control_dim)
         entries = self.G.jacobian_entries(x)
@@ -319,7 +318,7 @@ class QuadraticSystem(ControlSystem):
             mask = self.A != 0
             mask[rows, cols] = True
             n = self.state_dim
-            dense = int(mask.sum()) > compiled_lq.SPARSE_JACOBIAN_MAX_DENSITY * n * n
+            dense = int(mask.sum()) > SPARSE_JACOBIAN_MAX_DENSITY * n * n
             pattern = None if dense else ColumnPattern(mask)
             cached = (key, pattern, None if pattern is None else
                       (pattern.gather(self.A), pattern.positions(rows, cols)))

@@ -27,7 +27,7 @@ import scipy.sparse.linalg
 import torch
 from torch import Tensor
 
-from torch_ilqr._validation import to_numpy
+from torch_ilqr._internal.validation import to_numpy
 from torch_ilqr.systems.sparse_quadratic import _check_dense_size, _row_sums, factor
 
 if TYPE_CHECKING:

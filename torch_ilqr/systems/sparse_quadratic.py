@@ -25,8 +25,14 @@ import scipy.sparse.linalg
 import torch
 from torch import Tensor
 
-from torch_ilqr._sparse import SparseMatrix
-from torch_ilqr._validation import as_tensor, check_finite, check_input, check_shape, to_numpy
+from torch_ilqr._internal.sparse import SparseMatrix
+from torch_ilqr._internal.validation import (
+    as_tensor,
+    check_finite,
+    check_input,
+    check_shape,
+    to_numpy,
+)
 from torch_ilqr.systems.base import DescriptorModel
 from torch_ilqr.systems.quadratic import QuadraticTerm, ReducedQuadraticSystem, SparseQuadraticTerm
 

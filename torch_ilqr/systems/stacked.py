@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from torch_ilqr._linalg import matvec
+from torch_ilqr._internal.linalg import matvec
 from torch_ilqr.systems.base import ControlSystem
 from torch_ilqr.systems.quadratic import QuadraticSystem
 

@@ -17,11 +17,11 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torch_ilqr._validation import batch_inputs
-from torch_ilqr.cost import QuadraticCost
+from torch_ilqr._internal.validation import batch_inputs
+from torch_ilqr.control.rollout import AffinePolicy, Observe, Rollout, simulate
+from torch_ilqr.costs.quadratic import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
-from torch_ilqr.rollout import AffinePolicy, Observe, Rollout, simulate
-from torch_ilqr.solver import ILQR
+from torch_ilqr.solvers.ilqr import ILQR
 
 PADS = ("hold", "zero")
 

@@ -12,7 +12,11 @@ import scipy.sparse.linalg
 import torch
 from torch import Tensor, nn
 
-from torch_ilqr._validation import to_numpy
+from torch_ilqr._internal.validation import to_numpy
+
+# Step Jacobians with at most this fraction of nonzeros go to the compiled backward pass in
+# CSC form (``lq.compiled.column_pattern``; models that know their pattern hand it over)
+SPARSE_JACOBIAN_MAX_DENSITY = 0.25
 
 # below this size a sparse weight's definiteness is checked by a dense eigendecomposition
 DENSE_CHECK_MAX = 2000

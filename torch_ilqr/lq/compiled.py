@@ -15,7 +15,7 @@ the A products run over A's nonzeros, O(n · nnz).  Both kernels share one step
 ``lqr._backward`` use these kernels under ``method="auto"`` for CPU tensors that do not
 require grad, when numba is installed (``pip install torch-ilqr[fast]``).
 
-Problem and shapes as ``torch_ilqr.parallel_lqr`` (half-cost convention):
+Problem and shapes as ``torch_ilqr.lq.parallel`` (half-cost convention):
   A (B, N, n, n), Bu (B, N, n, m), d, q (B, N, n), r (B, N, m), q_N (B, n);
   Q, Q_f (n, n) or (B, n, n); R (m, m), (B, m, m) or (B, N, m, m).
 The loops are single-threaded; compiled on first use per dtype (~10 s for the first kernel,
@@ -28,8 +28,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torch_ilqr import _numba
-from torch_ilqr._sparse import ColumnPattern
+from torch_ilqr._internal import numba as _numba
+from torch_ilqr._internal.sparse import SPARSE_JACOBIAN_MAX_DENSITY, ColumnPattern
 
 # from this state size on, the products S A, S B, Bᵀ(S A), Aᵀ(S A) and Q_uxᵀK call BLAS
 # (np.dot) in the kernel; below it loops are faster (no call overhead)
@@ -433,7 +433,6 @@ def linear_recursion(M: Tensor, c: Tensor, z0: Tensor) -> Tensor:
 # cost O(n · nnz) per step instead of O(n³).  (A periodic tridiagonal A, N = 500: equal times
 # at n = 16-32, 2x faster at n = 64, 2.8x at n = 101; below 32 finding the pattern in A's
 # values costs more than it saves.)  Models that know their pattern hand it over at any n.
-SPARSE_JACOBIAN_MAX_DENSITY = 0.25
 SPARSE_MIN_N = 32
 
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torch_ilqr.result import ILQRResult
-from torch_ilqr.solver import ILQR
+from torch_ilqr.solvers.ilqr import ILQR
+from torch_ilqr.solvers.result import ILQRResult
 
 
 def multistart(solver: ILQR, x0: Tensor, U0: Tensor, num_starts: int, *, scale: float = 0.1,

@@ -19,10 +19,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torch_ilqr._validation import as_tensor, batch_inputs
-from torch_ilqr.cost import BLOCK_ENTRIES, QuadraticCost
+from torch_ilqr._internal.validation import as_tensor, batch_inputs
+from torch_ilqr.costs.quadratic import BLOCK_ENTRIES, QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
-from torch_ilqr.lqr import backward_pass
+from torch_ilqr.lq.riccati import backward_pass
 
 Observe = Callable[[Tensor], Tensor]
 

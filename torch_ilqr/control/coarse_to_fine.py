@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torch_ilqr._validation import as_tensor
-from torch_ilqr.result import ILQRResult
-from torch_ilqr.solver import ILQR
+from torch_ilqr._internal.validation import as_tensor
+from torch_ilqr.solvers.ilqr import ILQR
+from torch_ilqr.solvers.result import ILQRResult
 
 INTERPOLATIONS = ("zoh", "linear")
 Embedding = Callable[[Tensor, int], Tensor]

@@ -14,13 +14,13 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torch_ilqr import compiled_lq
-from torch_ilqr._linalg import mm, symmetric_part
-from torch_ilqr._sparse import to_dense
-from torch_ilqr._validation import as_tensor, check_psd
-from torch_ilqr.autodiff_cost import AutodiffCost
-from torch_ilqr.box_qp import box_qp, free_solve
-from torch_ilqr.cost import QuadraticCost
+from torch_ilqr._internal.linalg import mm, symmetric_part
+from torch_ilqr._internal.sparse import to_dense
+from torch_ilqr._internal.validation import as_tensor, check_psd
+from torch_ilqr.costs.autodiff import AutodiffCost
+from torch_ilqr.costs.quadratic import QuadraticCost
+from torch_ilqr.lq import compiled as compiled_lq
+from torch_ilqr.lq.box_qp import box_qp, free_solve
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torch_ilqr._linalg import symmetric_part
-from torch_ilqr.lqr import augment
+from torch_ilqr._internal.linalg import symmetric_part
+from torch_ilqr.lq.riccati import augment
 
 # m = 1 and 1 + n <= this: the batch-last closed-form Riccati step
 SCALAR_CONTROL_MAX_STATE = 8

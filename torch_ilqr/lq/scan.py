@@ -17,7 +17,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-from torch_ilqr import compiled_lq
+from torch_ilqr.lq import compiled as compiled_lq
 
 Elems = tuple[Tensor, ...]
 Combine = Callable[[Elems, Elems], Elems]

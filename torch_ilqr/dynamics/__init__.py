@@ -14,9 +14,10 @@ from collections.abc import Callable
 import torch
 from torch import Tensor, nn
 
-from torch_ilqr._linalg import matvec
-from torch_ilqr._validation import check_positive
-from torch_ilqr.jacobians import autograd_jacobians
+from torch_ilqr._internal.jacobians import autograd_jacobians
+from torch_ilqr._internal.linalg import matvec
+from torch_ilqr._internal.newton import RESIDUAL_TERMS, newton_tolerance  # noqa: F401
+from torch_ilqr._internal.validation import check_positive
 
 METHODS = ("euler", "rk4", "backward_euler")
 
@@ -24,19 +25,6 @@ StepFn = Callable[[Tensor, Tensor], Tensor]
 JacobianFn = Callable[[Tensor, Tensor], tuple[Tensor, Tensor]]
 
 
-# terms of a backward-Euler residual r = y − x − dt f(y, u) each rounded once: y, x, dt f
-RESIDUAL_TERMS = 3.0
-
-
-def newton_tolerance(newton_tol: float, xmax: Tensor, jacobian_bound: Tensor | float = 0.0
-                     ) -> Tensor:
-    """Per-member Newton tolerance (...,) on max|r| for backward Euler, from xmax = max|x|
-    (...,): max(newton_tol, floor) (1 + max|x|) with the rounding floor of r in x's dtype,
-    floor = eps (RESIDUAL_TERMS + ``jacobian_bound``), ``jacobian_bound`` a bound on
-    ‖dt ∂f/∂y‖∞ (the rounding of dt f(y, u) amplified; 0 where none is known yet)."""
-    floor = torch.finfo(xmax.dtype).eps * (RESIDUAL_TERMS + jacobian_bound)
-    return torch.clamp(torch.as_tensor(floor, dtype=xmax.dtype, device=xmax.device),
-                       min=newton_tol) * (1.0 + xmax)
 
 
 class DiscreteDynamics(nn.Module):

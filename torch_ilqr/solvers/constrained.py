@@ -21,11 +21,11 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torch_ilqr._validation import batch_inputs
-from torch_ilqr.autodiff_cost import AutodiffCost
-from torch_ilqr.cost import QuadraticCost
-from torch_ilqr.result import ILQRResult, Status
-from torch_ilqr.solver import ILQR
+from torch_ilqr._internal.validation import batch_inputs
+from torch_ilqr.costs.autodiff import AutodiffCost
+from torch_ilqr.costs.quadratic import QuadraticCost
+from torch_ilqr.solvers.ilqr import ILQR
+from torch_ilqr.solvers.result import ILQRResult, Status
 
 
 @dataclass(frozen=True)

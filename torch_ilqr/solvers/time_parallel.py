@@ -1,5 +1,5 @@
 """Time-parallel iLQR: Gauss–Newton multiple shooting with no Python loop over time in any
-pass (``ILQR(..., time_parallel=True)``; the sequential solver is ``torch_ilqr.solver``).
+pass (``ILQR(..., time_parallel=True)``; the sequential solver is ``torch_ilqr.solvers.ilqr``).
 
 The state trajectory X is a variable next to U; the defects d_k = F(X_k, U_k) − X_{k+1} are
 closed by the iterations.  Per iteration:
@@ -16,7 +16,7 @@ closed by the iterations.  Per iteration:
      Wright, eq. 18.36); it never falls.
 A member has converged when |J_old − J| <= tol |J_old| with both iterates' defects below
 ``defect_tol`` (1 + max|X|), or when no step decreases φ while the model predicts a decrease
-below tol |J| at negligible defects; statuses are those of ``torch_ilqr.result.Status``.
+below tol |J| at negligible defects; statuses are those of ``torch_ilqr.solvers.result.Status``.
 Levenberg–Marquardt: a failed line search adds μ (tr R / m) I to R (a proximal term on δu,
 which leaves the fixed points unchanged), μ × ``reg_factor``; LINE_SEARCH_FAILED above reg_max.
 Shapes: x0 (B, n), X (B, N+1, n), U (B, N, m).
@@ -30,12 +30,12 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torch_ilqr._iterations import finish, progress_bar, report
-from torch_ilqr._sparse import to_dense
-from torch_ilqr.lqr import finite_rows, levenberg_marquardt_shift
-from torch_ilqr.parallel_box import project_candidates, solve_bounded_lq
-from torch_ilqr.parallel_lqr import LQ_METHODS, solve_lq
-from torch_ilqr.result import ILQRResult, Status
+from torch_ilqr._internal.sparse import to_dense
+from torch_ilqr.lq.parallel import LQ_METHODS, solve_lq
+from torch_ilqr.lq.parallel_box import project_candidates, solve_bounded_lq
+from torch_ilqr.lq.riccati import finite_rows, levenberg_marquardt_shift
+from torch_ilqr.solvers.iterations import finish, progress_bar, report
+from torch_ilqr.solvers.result import ILQRResult, Status
 
 INITS = ("rollout", "constant")
 
@@ -51,7 +51,7 @@ class TimeParallel:
     defect_tol: relative defect bound for convergence (None: max(1e-10, 100 eps)).
     lq_method: how the LQ subproblems and linear recursions are solved: "scan" (associative
       scans, O(log N) depth: for GPUs), "compiled" (the O(N) recursions as compiled loops,
-      ``torch_ilqr.compiled_lq``: CPU, needs numba) or "auto" (compiled for CPU tensors
+      ``torch_ilqr.lq.compiled``: CPU, needs numba) or "auto" (compiled for CPU tensors
       when numba is installed, else scans).  Same solutions to rounding.
     """
 
@@ -120,8 +120,8 @@ def _merit_terms(cost, X, U, F):
 def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logger, progress,
                 box=None, X0: Tensor | None = None) -> ILQRResult:
     """The time-parallel iterations for one batch; ``ilqr`` supplies tol, max_iter, line
-    search and regularization settings (see ``torch_ilqr.solver.ILQR``).  ``box``: the
-    members' ``ControlBounds`` (active-set LQ steps, ``torch_ilqr.parallel_box``) or None.
+    search and regularization settings (see ``torch_ilqr.solvers.ilqr.ILQR``).  ``box``: the
+    members' ``ControlBounds`` (active-set LQ steps, ``torch_ilqr.lq.parallel_box``) or None.
     ``X0`` (B, N+1, n): the first state trajectory (with X0[:, 0] = x0) instead of opts.init."""
     start = time.perf_counter()
     Bt, N, m = U.shape

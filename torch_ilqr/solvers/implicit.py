@@ -24,14 +24,14 @@ import warnings
 import torch
 from torch import Tensor
 
-from torch_ilqr._adjoint import adjoint_lq, affine_sweep, matvec
-from torch_ilqr._sparse import SparseMatrix, to_dense
-from torch_ilqr.autodiff_cost import AutodiffCost
-from torch_ilqr.bounds import ControlBounds
-from torch_ilqr.cost import QuadraticCost
+from torch_ilqr._internal.sparse import SparseMatrix, to_dense
+from torch_ilqr.costs.autodiff import AutodiffCost
+from torch_ilqr.costs.quadratic import QuadraticCost
 from torch_ilqr.dynamics import DiscretizedSystem
-from torch_ilqr.lqr import Jacobians, _backward
-from torch_ilqr.result import ILQRResult, Status
+from torch_ilqr.lq.adjoint import adjoint_lq, affine_sweep, matvec
+from torch_ilqr.lq.riccati import Jacobians, _backward
+from torch_ilqr.solvers.bounds import ControlBounds
+from torch_ilqr.solvers.result import ILQRResult, Status
 
 NONCONVERGED = ("nan", "zero")
 
@@ -344,7 +344,7 @@ def unrolled(solver, x0: Tensor, U: Tensor, iterations: int) -> tuple[Tensor, Te
     Start from a detached converged U to differentiate through the last k iterations, or from
     the initial guess to unroll the whole solve.  x0 (B, n).
     """
-    from torch_ilqr.solver import _forward
+    from torch_ilqr.solvers.ilqr import _forward
 
     dyn, cost = solver.dynamics, cost_like(solver.cost, x0)
     U = U.detach()

@@ -24,9 +24,9 @@ import dataclasses
 import torch
 from torch import Tensor
 
-from torch_ilqr._linalg import matvec
-from torch_ilqr.parallel_lqr import ParallelLQSolution, solve_lq
-from torch_ilqr.scan import affine_scan
+from torch_ilqr._internal.linalg import matvec
+from torch_ilqr.lq.parallel import ParallelLQSolution, solve_lq
+from torch_ilqr.lq.scan import affine_scan
 
 MAX_PASSES = 4
 

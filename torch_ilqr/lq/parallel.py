@@ -3,7 +3,7 @@
 68(2), 2023): the value functions by one associative scan over time, the state update by a
 scan of affine maps; O(log N) sequential depth, no Python loop over time.
 
-Half-cost convention (as ``torch_ilqr.lqr``): minimize over δx, δu
+Half-cost convention (as ``torch_ilqr.lq.riccati``): minimize over δx, δu
   Σ_k ½ δx_kᵀQ δx_k + q_kᵀδx_k + ½ δu_kᵀR δu_k + r_kᵀδu_k  +  ½ δx_NᵀQ_f δx_N + q_Nᵀδx_N
 s.t. δx_{k+1} = A_k δx_k + B_k δu_k + d_k, δx_0 = 0.
 Shapes: A (B, N, n, n), Bu (B, N, n, m), d, q (B, N, n), r (B, N, m), q_N (B, n);
@@ -19,10 +19,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torch_ilqr import compiled_lq
-from torch_ilqr._linalg import symmetric_part
-from torch_ilqr.lqr import _solve_positive_definite
-from torch_ilqr.scan import affine_scan, associative_scan
+from torch_ilqr._internal.linalg import symmetric_part
+from torch_ilqr.lq import compiled as compiled_lq
+from torch_ilqr.lq.riccati import _solve_positive_definite
+from torch_ilqr.lq.scan import affine_scan, associative_scan
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,5 @@
 """Batched iterative LQR (Li & Todorov 2004; thesis Algorithm 1): the forward pass, the line
-search and the ILQR module (the backward pass is ``torch_ilqr.lqr.backward_pass``).
+search and the ILQR module (the backward pass is ``torch_ilqr.lq.riccati.backward_pass``).
 
 Shapes: B batch, N horizon, n state, m control.
   x0 (B, n)   U (B, N, m)   X (B, N+1, n)   A (B, N, n, n)   Bu (B, N, n, m)   K (B, N, m, n)
@@ -16,17 +16,18 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from torch_ilqr import compiled_lq, implicit
-from torch_ilqr import time_parallel as _tp
-from torch_ilqr._iterations import finish, progress_bar, report
-from torch_ilqr._linalg import matvec
-from torch_ilqr._validation import batch_inputs
-from torch_ilqr.autodiff_cost import AutodiffCost
-from torch_ilqr.bounds import ControlBounds, check_bounds
-from torch_ilqr.cost import QuadraticCost, check_cost_fits
+from torch_ilqr._internal.linalg import matvec
+from torch_ilqr._internal.validation import batch_inputs
+from torch_ilqr.costs.autodiff import AutodiffCost
+from torch_ilqr.costs.quadratic import QuadraticCost, check_cost_fits
 from torch_ilqr.dynamics import DiscreteDynamics
-from torch_ilqr.lqr import BACKWARD_METHODS, Jacobians, _backward, finite_rows
-from torch_ilqr.result import ILQRResult, Status
+from torch_ilqr.lq import compiled as compiled_lq
+from torch_ilqr.lq.riccati import BACKWARD_METHODS, Jacobians, _backward, finite_rows
+from torch_ilqr.solvers import implicit as implicit
+from torch_ilqr.solvers import time_parallel as _tp
+from torch_ilqr.solvers.bounds import ControlBounds, check_bounds
+from torch_ilqr.solvers.iterations import finish, progress_bar, report
+from torch_ilqr.solvers.result import ILQRResult, Status
 
 DEFAULT_ALPHAS = tuple(0.5**i for i in range(10))
 
@@ -111,7 +112,7 @@ class ILQR(nn.Module):
     & Todorov 2014), the clamped controls get zero feedback, and the forward pass clamps.
     U0 must satisfy the bounds (a feasible start).  No bounds: the unbounded code path.
     With ``time_parallel=True`` the bounds are handled by active-set LQ steps
-    (``torch_ilqr.parallel_box``), the line search projecting onto the box.
+    (``torch_ilqr.lq.parallel_box``), the line search projecting onto the box.
 
     ``backward`` (the sequential mode's backward pass): "auto" (default) compiles it
     (``compiled_lq.riccati_backward``, one loop per member; numba installed) for an unbounded
@@ -213,7 +214,7 @@ class ILQR(nn.Module):
         trajectories: about ``bytes_per_member`` each) exceeds it is solved in chunks of
         members, one after the other; results are identical to one batch.
         When x0 or a cost/dynamics tensor requires grad (and grad mode is on), X, U and cost
-        carry implicit gradients (``torch_ilqr.implicit``, docs/differentiable.md).
+        carry implicit gradients (``torch_ilqr.solvers.implicit``, docs/differentiable.md).
         """
         grad = implicit.needs_grad(self, x0)
         result, unbatched = self._solve(x0, U0, logger, progress, X0)

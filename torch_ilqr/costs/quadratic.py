@@ -18,8 +18,8 @@ import scipy.sparse
 import torch
 from torch import Tensor, nn
 
-from torch_ilqr._sparse import SparseMatrix, sparse_weight
-from torch_ilqr._validation import as_tensor, check_finite, check_psd
+from torch_ilqr._internal.sparse import SparseMatrix, sparse_weight
+from torch_ilqr._internal.validation import as_tensor, check_finite, check_psd
 
 SPARSE_WEIGHT_HINT = "a sparse Q or Qf may be a scipy.sparse matrix or a SparseMatrix"
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torch_ilqr._validation import as_tensor, check_finite, check_shape
+from torch_ilqr._internal.validation import as_tensor, check_finite, check_shape
 from torch_ilqr.dynamics import DiscreteDynamics
 
 

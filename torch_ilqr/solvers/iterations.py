@@ -8,7 +8,7 @@ import time
 import torch
 from torch import Tensor
 
-from torch_ilqr.result import ILQRResult, Status
+from torch_ilqr.solvers.result import ILQRResult, Status
 
 
 def progress_bar(total: int, enabled: bool):

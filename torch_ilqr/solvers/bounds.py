@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torch_ilqr._validation import as_tensor
+from torch_ilqr._internal.validation import as_tensor
 
 
 def check_bounds(lower, upper) -> tuple[Tensor, Tensor] | None:
