@@ -25,10 +25,32 @@ from torch_ilqr.autodiff_cost import AutodiffCost
 from torch_ilqr.bounds import ControlBounds, check_bounds
 from torch_ilqr.cost import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics
-from torch_ilqr.lqr import BACKWARD_METHODS, Jacobians, _backward, finite_rows
+from torch_ilqr.lqr import BACKWARD_METHODS, Jacobians, _backward, _quadratic_models, finite_rows
 from torch_ilqr.result import ILQRResult, Status
 
 DEFAULT_ALPHAS = tuple(0.5**i for i in range(10))
+STEP_CONTROLS = ("relative", "proximal")
+
+
+class _ProximalModel:
+    """The cost's quadratic stage models plus μ|δu_k|²/2 per member (Q_uu + μI with an
+    absolute μ: a proximal term on the control step), on the half-cost scale of
+    ``AutodiffCost.quadratize``.  mu (B,)."""
+
+    def __init__(self, cost, mu: Tensor):
+        self.cost, self.mu = cost, mu
+
+    def quadratize(self, X: Tensor, U: Tensor) -> tuple[Tensor, Tensor]:
+        if hasattr(self.cost, "quadratize"):
+            L, LN = self.cost.quadratize(X, U)
+        else:
+            Ls, LN = _quadratic_models(self.cost, X, U, small=False)
+            L = torch.stack(Ls, dim=1)
+        n, m = X.shape[-1], U.shape[-1]
+        L = L.clone()
+        L[..., 1 + n:, 1 + n:] += self.mu[:, None, None, None] * torch.eye(
+            m, dtype=L.dtype, device=L.device)
+        return L, LN
 
 
 def forward_pass(
@@ -142,6 +164,7 @@ class ILQR(nn.Module):
         u_lower=None,
         u_upper=None,
         backward: str = "auto",
+        step_control: str = "relative",
     ):
         super().__init__()
         for attr in ("state_dim", "control_dim", "step", "linearize"):
@@ -186,6 +209,9 @@ class ILQR(nn.Module):
         if backward not in BACKWARD_METHODS:
             raise ValueError(f"backward must be one of {BACKWARD_METHODS}, got {backward!r}")
         self.backward = backward
+        if step_control not in STEP_CONTROLS:
+            raise ValueError(f"step_control must be one of {STEP_CONTROLS}, got {step_control!r}")
+        self.step_control = step_control
         if self.time_parallel is not None and not isinstance(cost, QuadraticCost):
             raise ValueError("time_parallel=True supports a QuadraticCost only; use the "
                              "sequential mode (time_parallel=False) for an AutodiffCost")
@@ -304,6 +330,7 @@ class ILQR(nn.Module):
         status[~finite_rows(X, J)] = int(Status.DIVERGED)
         iters = torch.zeros(Bt, dtype=torch.long, device=x0.device)
         mu = torch.full((Bt,), self.regularization, dtype=x0.dtype, device=x0.device)
+        nu = torch.full_like(mu, 2.0)  # the proximal schedule's growth factor
         G = X.new_zeros(Bt, U.shape[1], U.shape[2], 1 + X.shape[2])  # [k | K] per step
         history = [J.clone()]
         if logger is not None:
@@ -314,21 +341,21 @@ class ILQR(nn.Module):
             if idx.numel() == 0:
                 break
             full = idx.numel() == Bt
-            Xa, Ua, Ja, mua = (X, U, J, mu) if full else _rows(idx, X, U, J, mu)
+            Xa, Ua, Ja, mua, nua = (X, U, J, mu, nu) if full else _rows(idx, X, U, J, mu, nu)
             dyn_a, cost_a = (dyn, cost) if full else (dyn.select(idx), cost.select(idx))
             box_a = box if full or box is None else box.select(idx)
             jac = self._linearize(dyn_a, cost_a, Xa, Ua, box_a)
-            use_mu = self.line_search or self.regularization > 0
-            bw = _backward(jac, Xa, Ua, cost_a, mua if use_mu else None, box_a, self.backward)
+            bw = self._backward_pass(jac, Xa, Ua, cost_a, mua, box_a)
             if self.line_search:
-                Xn, Un, Jn, st, mua = self._line_search(dyn_a, cost_a, Xa, Ua, Ja, bw, mua, jac,
-                                                        box_a)
+                Xn, Un, Jn, st, mua, nua = self._line_search(dyn_a, cost_a, Xa, Ua, Ja, bw, mua,
+                                                             nua, jac, box_a)
             else:
                 Xn, Un, Jn, st = self._full_step(dyn_a, cost_a, Xa, Ua, Ja, bw, jac, box_a)
             if full:
-                X, U, J, status, mu, G = Xn, Un, Jn, st, mua, bw.G
+                X, U, J, status, mu, nu, G = Xn, Un, Jn, st, mua, nua, bw.G
             else:
-                X[idx], U[idx], J[idx], status[idx], mu[idx], G[idx] = Xn, Un, Jn, st, mua, bw.G
+                X[idx], U[idx], J[idx], status[idx], G[idx] = Xn, Un, Jn, st, bw.G
+                mu[idx], nu[idx] = mua, nua
             iters[idx] += 1
             history.append(J.clone())
             report(logger, bar, it, J, idx.numel(), mu)
@@ -348,6 +375,19 @@ class ILQR(nn.Module):
                 return Jacobians(None, Bu, (pattern, values))
         return Jacobians(*dyn.linearize(X, U))
 
+    @property
+    def proximal(self) -> bool:
+        """Whether the step is controlled by an absolute proximal term (``step_control``)."""
+        return self.line_search and self.step_control != "relative"
+
+    def _backward_pass(self, jac: Jacobians, X, U, cost, mu: Tensor, box):
+        """The backward pass with this member's regularization mu (B,)."""
+        if self.proximal:
+            model = _ProximalModel(cost, mu)
+            return _backward(jac, X, U, model, None, box, "torch")
+        use_mu = self.line_search or self.regularization > 0
+        return _backward(jac, X, U, cost, mu if use_mu else None, box, self.backward)
+
     def _converged(self, J_old: Tensor, J_new: Tensor) -> Tensor:
         return (J_old - J_new).abs() <= self.tol * J_old.abs()
 
@@ -365,10 +405,12 @@ class ILQR(nn.Module):
         Un = torch.where(g[:, :, None], Un, U)
         return Xn, Un, torch.where(good, Jn, J), status
 
-    def _line_search(self, dyn, cost, X, U, J, bw, mu, jac, box=None):
-        """Backtracking per member; then the Levenberg–Marquardt update of mu."""
+    def _line_search(self, dyn, cost, X, U, J, bw, mu, nu, jac, box=None):
+        """Backtracking per member; then the update of the regularization mu (and of the
+        proximal schedule's factor nu)."""
         Xn, Un, Jn = X.clone(), U.clone(), J.clone()
         accepted = torch.zeros_like(J, dtype=torch.bool)
+        step = torch.zeros_like(J)  # the accepted step size per member (0: none)
         for alpha in self.alphas:
             trial = (~accepted & bw.ok).nonzero().squeeze(1)
             if trial.numel() == 0:
@@ -386,7 +428,10 @@ class ILQR(nn.Module):
             good = finite_rows(Xt, Jt) & (Jt < Jo) & (Jt - Jo <= self.armijo * expected)
             win = trial[good]
             Xn[win], Un[win], Jn[win] = Xt[good], Ut[good], Jt[good]
+            step[win] = alpha
             accepted[win] = True
+        if self.proximal:
+            return self._proximal_update(X, U, J, Xn, Un, Jn, bw, mu, nu, accepted, step)
         status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
         status[accepted & self._converged(J, Jn)] = int(Status.CONVERGED)
         # no decrease found although the model predicts one below tol: numerically stationary
@@ -399,4 +444,35 @@ class ILQR(nn.Module):
         mu = torch.where(raise_mu, mu_up, mu_down)
         status[raise_mu & (mu > self.reg_max)] = int(Status.LINE_SEARCH_FAILED)
         status[~bw.finite] = int(Status.DIVERGED)
-        return Xn, Un, Jn, status, mu
+        return Xn, Un, Jn, status, mu, nu
+
+    def _proximal_update(self, X, U, J, Xn, Un, Jn, bw, mu, nu, accepted, step):
+        """Status and the trust-region update of the absolute shift mu (Madsen, Nielsen &
+        Tingleff 2004, Sec. 3.2) after the line search of ``step_control="proximal"``.
+
+        ρ = α · (J_new − J) / (model change at α): accepted with ρ > 1/4, mu shrinks by
+        max(1/3, 1 − (2ρ − 1)³) and nu resets to 2; otherwise mu grows by nu (from 0 to
+        reg_min) and nu doubles.  The step of a dominating shift, δU ≈ −∇J / μ, changes J by
+        about μ|δU|² (the model by half that): a small change then proves nothing, so
+        convergence needs μ|δU|² <= |ΔJ| / 2 besides |ΔJ| <= tol |J|.
+        """
+        status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
+        change = Jn - J
+        shift = mu * (Un - U).square().sum((-1, -2))
+        status[accepted & self._converged(J, Jn) & (shift <= 0.5 * change.abs())] = \
+            int(Status.CONVERGED)
+        predicted = bw.expected_change(1.0)
+        k_shift = mu * bw.k.square().sum((-1, -2))
+        stationary = (~accepted & bw.ok & (-predicted <= self.tol * J.abs())
+                      & (k_shift <= 0.5 * predicted.abs()))
+        status[stationary] = int(Status.CONVERGED)
+        model = bw.expected_change(step)
+        rho = torch.where(accepted, step * change / torch.where(accepted, model, -1.0), 0.0)
+        good = accepted & (rho > 0.25)
+        shrink = torch.clamp(1.0 - (2.0 * rho.clamp(max=1.0) - 1.0) ** 3, min=1.0 / 3.0)
+        grown = torch.where(mu == 0, torch.full_like(mu, self.reg_min), mu * nu)
+        mu = torch.where(good, mu * shrink, torch.where(stationary, mu, grown))
+        nu = torch.where(good | (mu == self.reg_min), torch.full_like(nu, 2.0), nu * 2.0)
+        status[~accepted & ~stationary & (mu > self.reg_max)] = int(Status.LINE_SEARCH_FAILED)
+        status[~bw.finite] = int(Status.DIVERGED)
+        return Xn, Un, Jn, status, mu, nu
