@@ -450,7 +450,7 @@ class ILQR(nn.Module):
         """Status and the trust-region update of the absolute shift mu (Madsen, Nielsen &
         Tingleff 2004, Sec. 3.2) after the line search of ``step_control="proximal"``.
 
-        ρ = α · (J_new − J) / (model change at α): accepted with ρ > 1/4, mu shrinks by
+        ρ = (J_new − J) / (model change at the accepted α): accepted with ρ > 1/4, mu shrinks by
         max(1/3, 1 − (2ρ − 1)³) and nu resets to 2; otherwise mu grows by nu (from 0 to
         reg_min) and nu doubles.  The step of a dominating shift, δU ≈ −∇J / μ, changes J by
         about μ|δU|² (the model by half that): a small change then proves nothing, so
@@ -467,7 +467,7 @@ class ILQR(nn.Module):
                       & (k_shift <= 0.5 * predicted.abs()))
         status[stationary] = int(Status.CONVERGED)
         model = bw.expected_change(step)
-        rho = torch.where(accepted, step * change / torch.where(accepted, model, -1.0), 0.0)
+        rho = torch.where(accepted, change / torch.where(accepted, model, -1.0), 0.0)
         good = accepted & (rho > 0.25)
         shrink = torch.clamp(1.0 - (2.0 * rho.clamp(max=1.0) - 1.0) ** 3, min=1.0 / 3.0)
         grown = torch.where(mu == 0, torch.full_like(mu, self.reg_min), mu * nu)
