@@ -27,7 +27,9 @@ class Status(enum.IntEnum):
 _MESSAGES = {
     Status.RUNNING: "still iterating",
     Status.CONVERGED: "|J_old - J| / J_old <= tol (thesis, Alg. 1)",
-    Status.MAX_ITER: "reached max_iter before the stopping rule held; increase max_iter",
+    Status.MAX_ITER: "reached max_iter before the stopping rule held; increase max_iter, or "
+    "for a cost whose curvature fades (Huber, smooth |u|, barriers) use line_search=True, "
+    "step_control='proximal'",
     Status.DIVERGED: "the rollout became non-finite; the last finite iterate is returned. "
     "Try line_search=True, regularization > 0, or a smaller step dt",
     Status.LINE_SEARCH_FAILED: "no step size decreased the cost even at the largest "

@@ -128,6 +128,13 @@ class ILQR(nn.Module):
     accepted), and a Levenberg–Marquardt shift on Q_uu (relative to tr Q_uu / m) rises by
     ``reg_factor`` after a failed step and falls after a successful one.
 
+    ``step_control="proximal"`` (with ``line_search=True``; for costs whose curvature fades,
+    e.g. pseudo-Huber, smooth |u|, barriers: docs/general_costs.md) replaces that relative
+    shift by an absolute one, Q_uu + μI (μ|δu|²/2 added to every stage model), updated by
+    the trust-region ratio of actual to predicted decrease (``_proximal_update``); μ starts
+    at ``regularization``, jumps to ``reg_min`` after a first failure, and a solve stops
+    LINE_SEARCH_FAILED above ``reg_max``.  The default "relative" is unchanged.
+
     ``u_lower``, ``u_upper`` (scalars or tensors broadcastable to (B, N, m); ±inf unbounded)
     bound the controls: the backward pass solves a box QP per step (box-DDP, Tassa, Mansard
     & Todorov 2014), the clamped controls get zero feedback, and the forward pass clamps.
@@ -212,6 +219,9 @@ class ILQR(nn.Module):
         if step_control not in STEP_CONTROLS:
             raise ValueError(f"step_control must be one of {STEP_CONTROLS}, got {step_control!r}")
         self.step_control = step_control
+        if step_control == "proximal" and backward == "compiled":
+            raise ValueError('step_control="proximal" runs the torch backward pass; use '
+                             'backward="auto" or "torch"')
         if self.time_parallel is not None and not isinstance(cost, QuadraticCost):
             raise ValueError("time_parallel=True supports a QuadraticCost only; use the "
                              "sequential mode (time_parallel=False) for an AutodiffCost")
