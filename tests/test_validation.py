@@ -56,7 +56,7 @@ def test_solver_rejects_cost_of_other_dimensions_and_bad_options():
                           (dict(alphas=(1.0, 2.0)), "alphas must be")]:
         with pytest.raises(ValueError, match=match):
             ti.ILQR(dyn, cost, **kwargs)
-    with pytest.raises(ValueError, match="dynamics must be a DiscreteDynamics"):
+    with pytest.raises(ValueError, match="dynamics must be a torch_ilqr.DiscreteDynamics"):
         ti.ILQR(ti.systems.InvertedPendulum(), cost)
 
 

@@ -15,6 +15,8 @@ import torch
 from torch import Tensor, nn
 from torch.func import jacfwd, jacrev, vmap
 
+from torch_ilqr.costs.base import StageModels
+
 HESSIANS = ("exact", "gauss_newton")
 
 
@@ -40,7 +42,7 @@ def _derivatives(fn, z: Tensor, params: tuple, split: int | None, gauss_newton: 
     return 0.5 * g, 0.5 * H
 
 
-class AutodiffCost(nn.Module):
+class AutodiffCost(StageModels, nn.Module):
     """J(X, U) = terminal_cost(x_N) + Σ_k running_cost(x_k, u_k), exact derivatives by vmap.
 
     ``state_dim`` and ``control_dim`` (optional) are checked against the dynamics.  The solver's

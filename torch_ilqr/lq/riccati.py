@@ -17,7 +17,7 @@ from torch import Tensor
 from torch_ilqr._internal.linalg import mm, symmetric_part
 from torch_ilqr._internal.sparse import to_dense
 from torch_ilqr._internal.validation import as_tensor, check_psd
-from torch_ilqr.costs.autodiff import AutodiffCost
+from torch_ilqr.costs.base import StageModels
 from torch_ilqr.costs.quadratic import QuadraticCost
 from torch_ilqr.lq import compiled as compiled_lq
 from torch_ilqr.lq.box_qp import box_qp, free_solve
@@ -298,7 +298,7 @@ def _backward(F: Jacobians, X: Tensor, U: Tensor, cost, mu: Tensor | None, box=N
         if compiled is not None:
             return compiled
     N = U.shape[1]
-    if isinstance(cost, AutodiffCost):
+    if isinstance(cost, StageModels):
         Ls, S = cost.quadratize(X, U)
         Ls = Ls.unbind(1)
     else:
@@ -322,7 +322,7 @@ def _compiled_backward(F: Jacobians, X, U, cost, mu, box, required: bool):
     """The compiled sweep's BackwardPass, or None where it does not apply (``required``: a
     ValueError saying why instead)."""
     unsupported = ("control bounds" if box is not None else
-                   "an AutodiffCost" if isinstance(cost, AutodiffCost) else None)
+                   "an AutodiffCost" if isinstance(cost, StageModels) else None)
     if unsupported is not None:
         if required:
             raise ValueError(f'backward="compiled" solves the unbounded LQ step of a '
