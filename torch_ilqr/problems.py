@@ -126,7 +126,7 @@ BALANCINGS = {"bt": reduction.balanced_truncation, "lqgbt": reduction.lqg_balanc
 
 
 def balance(problem: Problem, method: str = "bt", order: int = 5, *, solver: str = "auto",
-            **options) -> reduction.Projection:
+            x0_input=False, x0_scale: float = 1.0, **options) -> reduction.Projection:
     """BT or LQG-BT (``method`` "bt" or "lqgbt") of the linear part (A, B, C) of a quadratic
     problem's system, at ``order``; LQG-BT weighs the inputs with the cost's R.
 
@@ -135,6 +135,13 @@ def balance(problem: Problem, method: str = "bt", order: int = 5, *, solver: str
     ``reduction.LOW_RANK_MIN_STATES`` states on); the projection is then in descriptor form
     (Wᵀ E V = I), which ``reduce`` accepts.  ``solver`` is the reduction's ``method``
     ("auto", "dense" or "low_rank"); ``options`` go to the reduction (e.g. ``tol``).
+
+    ``x0_input``: True balances the initial state(s) ``problem.x0`` (n,) or (k, n) as extra
+    impulse inputs, a tensor (k, n) those states instead (e.g. snapshots of the free
+    trajectory); ``reduction.initial_state_inputs`` with weight ``x0_scale``.  BT then
+    balances (A, [B, E X0], C), LQG-BT puts [B, E X0] in the filter equation only; the ROM's
+    input matrix stays B.  Without it a BT basis can miss an x0 the actuators do not reach,
+    and the quadratic ROM started from its restriction may blow up.
     """
     if method not in BALANCINGS:
         raise ValueError(f"method must be one of {sorted(BALANCINGS)}, got {method!r}")
@@ -147,12 +154,32 @@ def balance(problem: Problem, method: str = "bt", order: int = 5, *, solver: str
                              "identity; build it with outputs=p (sensor averages)")
         C = to_dense(form.C_matrix).detach().cpu().numpy()
         F = form.F.detach().cpu().numpy()
+        F, kwargs = _with_initial_state(problem, method, F, form.E, x0_input, x0_scale, kwargs)
         return BALANCINGS[method](form.A_sparse, F, C, order, E=form.E, method=solver,
                                   **options, **kwargs)
     if not all(hasattr(system, k) for k in ("A", "B", "C")):
         raise ValueError(f"balance needs a system with A, B, C, got {type(system).__name__}")
     A, B, C = (M.detach().cpu().numpy() for M in (system.A, system.B, system.C))
+    B, kwargs = _with_initial_state(problem, method, B, None, x0_input, x0_scale, kwargs)
     return BALANCINGS[method](A, B, C, order, method=solver, **options, **kwargs)
+
+
+def _with_initial_state(problem, method: str, B, E, x0_input, scale: float, kwargs):
+    """(B, kwargs) of the balancing: with ``x0_input`` [B, scale E X0] as BT's input matrix
+    or as LQG-BT's ``noise_input``."""
+    if isinstance(x0_input, bool):
+        if not x0_input:
+            return B, kwargs
+        states = problem.x0
+    elif isinstance(x0_input, Tensor):
+        states = x0_input
+    else:
+        raise ValueError(f"x0_input must be True, False or a (k, n) tensor of states, got "
+                         f"{type(x0_input).__name__}")
+    augmented = reduction.initial_state_inputs(B, states.detach().cpu(), E=E, scale=scale)
+    if method == "lqgbt":
+        return B, dict(kwargs, noise_input=augmented)
+    return augmented, kwargs
 
 
 def reduce(problem: Problem, projections) -> Problem:

@@ -20,6 +20,7 @@ from torch_ilqr.reduction.balanced import (
     lqg_characteristic_values,
 )
 from torch_ilqr.reduction.energy import energy_preserving, energy_rate
+from torch_ilqr.reduction.initial_state import initial_state_inputs
 from torch_ilqr.reduction.large_scale import (
     low_rank_balanced_truncation,
     low_rank_lqg_balanced_truncation,
@@ -63,6 +64,7 @@ __all__ = [
     "fit_diagnosis",
     "gramian_factors_lr_adi",
     "hankel_singular_values",
+    "initial_state_inputs",
     "inverse_tustin",
     "lqg_balanced_truncation",
     "lqg_characteristic_values",

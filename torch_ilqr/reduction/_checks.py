@@ -42,6 +42,14 @@ def check_system(A, B, C) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return A, B, C
 
 
+def check_noise_input(value, n: int) -> np.ndarray:
+    """A noise input matrix G (n, q), q >= 1, as a float64 array."""
+    G = as_matrix(value, "noise_input")
+    if G.shape[0] != n or G.shape[1] == 0:
+        raise ValueError(f"noise_input must have shape ({n}, q) with q >= 1, got {G.shape}")
+    return G
+
+
 def check_order(order, n: int) -> int:
     """An integer 1 <= order <= n."""
     if isinstance(order, bool) or not isinstance(order, numbers.Integral):

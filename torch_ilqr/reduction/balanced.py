@@ -35,7 +35,13 @@ import scipy.linalg
 import scipy.sparse
 
 from torch_ilqr._validation import check_positive, warn_at_caller
-from torch_ilqr.reduction._checks import as_matrix, check_order, check_spd, check_system
+from torch_ilqr.reduction._checks import (
+    as_matrix,
+    check_noise_input,
+    check_order,
+    check_spd,
+    check_system,
+)
 from torch_ilqr.reduction.gramians import lyapunov_pair, psd_factor, solve_riccati
 from torch_ilqr.reduction.large_scale import (
     low_rank_balanced_truncation,
@@ -119,9 +125,11 @@ def _lyapunov_factors(A, B, C, rtol):
     return psd_factor(P, rtol), psd_factor(Q, rtol)
 
 
-def _riccati_factors(R: np.ndarray) -> GramianFactors:
+def _riccati_factors(R: np.ndarray, G: np.ndarray | None = None) -> GramianFactors:
+    """G (n, q): the filter's noise input (None: B)."""
     def factors(A, B, C, rtol):
-        P = solve_riccati(A.T, C.T @ C, B @ B.T)  # filter: A P + P A^T - P C^T C P + B B^T = 0
+        N = B if G is None else G
+        P = solve_riccati(A.T, C.T @ C, N @ N.T)  # filter: A P + P A^T - P C^T C P + G G^T = 0
         Q = solve_riccati(A, B @ np.linalg.solve(R, B.T), C.T @ C)  # control
         return psd_factor(P, rtol), psd_factor(Q, rtol)
 
@@ -157,7 +165,8 @@ def _warn_unstable(split: _Split, threshold: float) -> None:
             ReductionWarning)
 
 
-def _reduce(kind, A, B, C, order, *, R=None, stability_tol=1e-8, rank_tol=None) -> Projection:
+def _reduce(kind, A, B, C, order, *, R=None, noise_input=None, stability_tol=1e-8,
+            rank_tol=None) -> Projection:
     """Checks, then the strategy of ``kind`` (split, Gramian factors), then ``_balance``.
 
     Returns the balancing at order ``order``, or at the largest order when it is None.
@@ -171,7 +180,9 @@ def _reduce(kind, A, B, C, order, *, R=None, stability_tol=1e-8, rank_tol=None) 
         _warn_unstable(split, stability_tol * np.linalg.norm(A, 1))
         factors = _lyapunov_factors
     else:
-        split, factors = _Split.none(A, B, C), _riccati_factors(check_spd(R, "R", B.shape[1]))
+        G = None if noise_input is None else check_noise_input(noise_input, A.shape[0])
+        split = _Split.none(A, B, C)
+        factors = _riccati_factors(check_spd(R, "R", B.shape[1]), G)
     full = _balance(split, kind, factors, rank_tol)
     return full if order is None else full.truncate(order)
 
@@ -216,6 +227,9 @@ def _dense_with_mass(kind, A, B, C, order, E, **options) -> Projection:
         EA, EB = np.linalg.solve(E, A), np.linalg.solve(E, as_matrix(B, "B"))
     except np.linalg.LinAlgError as exc:
         raise ValueError("E must be nonsingular") from exc
+    if options.get("noise_input") is not None:  # the filter's input, explicit form E⁻¹G
+        G = check_noise_input(options["noise_input"], A.shape[0])
+        options = dict(options, noise_input=np.linalg.solve(E, G))
     proj = _reduce(kind, EA, EB, C, order, **options)
     to_descriptor = np.linalg.inv(E).T
     left = None if proj._left is None else to_descriptor @ proj._left
@@ -287,7 +301,7 @@ def balanced_truncation(
 
 def lqg_balanced_truncation(
     A, B, C, order: int, R=None, *, E=None, method: str = "auto", rank_tol: float | None = None,
-    **low_rank_options,
+    noise_input=None, **low_rank_options,
 ) -> Projection:
     """LQG balanced truncation of ``E x' = A x + B u, y = C x`` (thesis Algorithm 3).
 
@@ -307,6 +321,10 @@ def lqg_balanced_truncation(
         Input cost weight; identity when None.
     rank_tol : float, optional
         As in ``balanced_truncation``.
+    noise_input : (n, q), optional
+        G of the filter equation (``... + G G^T = 0`` instead of ``B B^T``), the input matrix
+        of the process noise; None: B.  The control equation keeps B and R.  E.g.
+        ``initial_state_inputs(B, x0, E=E)`` to balance the initial state as well.
     **low_rank_options
         ``tol``, ``max_iter``, ``stability_tol`` (of the PBH test), ``num_eigs``,
         ``compress_tol`` of the low-rank solver.
@@ -317,7 +335,8 @@ def lqg_balanced_truncation(
         ``kind="lqgbt"``; ``singular_values`` the LQG characteristic values
         ``sqrt(eig(P Q))``, descending.
     """
-    return _dispatch("lqgbt", A, B, C, order, E, method, {"R": R, "rank_tol": rank_tol},
+    return _dispatch("lqgbt", A, B, C, order, E, method,
+                     {"R": R, "rank_tol": rank_tol, "noise_input": noise_input},
                      low_rank_options)
 
 

@@ -33,7 +33,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from torch_ilqr._validation import check_positive, warn_at_caller
-from torch_ilqr.reduction._checks import as_matrix, check_order, check_spd
+from torch_ilqr.reduction._checks import as_matrix, check_noise_input, check_order, check_spd
 from torch_ilqr.reduction.low_rank import (
     as_sparse_square,
     gramian_factors_lr_adi,
@@ -260,9 +260,9 @@ def _check_stabilizable(A, B, C, E, stability_tol: float, num_eigs: int) -> None
 
 
 def low_rank_lqg_balanced_truncation(
-    A, B, C, order: int, *, R=None, E=None, tol: float = 1e-10, rank_tol: float = 1e-12,
-    max_iter: int = 300, stability_tol: float = 1e-12, num_eigs: int = 6,
-    compress_tol: float | None = 1e-8,
+    A, B, C, order: int, *, R=None, E=None, noise_input=None, tol: float = 1e-10,
+    rank_tol: float = 1e-12, max_iter: int = 300, stability_tol: float = 1e-12,
+    num_eigs: int = 6, compress_tol: float | None = 1e-8,
 ) -> Projection:
     """LQG balanced truncation of ``E x' = A x + B u, y = C x`` by RADI factors.
 
@@ -276,6 +276,7 @@ def low_rank_lqg_balanced_truncation(
     A, E, B, C, order, tol, rank_tol, max_iter, stability_tol, num_eigs, compress_tol : as in
         ``low_rank_balanced_truncation`` (stability_tol, num_eigs: for the PBH test only).
     R : (m, m) SPD input weight of the control equation; identity when None.
+    noise_input : (n, q) G of the filter equation (``... + G G^T = 0``); None: B.
 
     Returns
     -------
@@ -288,7 +289,8 @@ def low_rank_lqg_balanced_truncation(
     rank_tol = check_positive(rank_tol, "rank_tol")
     _check_stabilizable(A, B, C, E, check_positive(stability_tol, "stability_tol"), num_eigs)
     radi = dict(E=E, tol=tol, max_iter=max_iter, compress_tol=compress_tol)
-    filter_ = riccati_lr_radi(A, B, C, transpose=False, **radi)
+    G = B if noise_input is None else check_noise_input(noise_input, A.shape[0])
+    filter_ = riccati_lr_radi(A, G, C, transpose=False, **radi)
     control = riccati_lr_radi(A, B, C, R=R, transpose=True, **radi)
     empty = np.zeros((A.shape[0], 0))
     full = _square_root(
