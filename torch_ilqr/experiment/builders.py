@@ -19,7 +19,8 @@ from torch_ilqr.experiment.progress import FanOut, IterationLines
 log = logging.getLogger("torch_ilqr.experiments")
 
 FACTORIES = {"pendulum": ti.problems.pendulum, "two_link_arm": ti.problems.two_link_arm,
-             "burgers": ti.problems.burgers}
+             "burgers": ti.problems.burgers, "burgers2d": ti.problems_fem.burgers2d,
+             "fisher2d": ti.problems_fem.fisher2d}
 ROM_METHODS = ("bt", "lqgbt")
 METHOD_NAMES = {"bt": "BT", "lqgbt": "LQG-BT"}
 

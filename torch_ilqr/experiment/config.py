@@ -3,13 +3,13 @@
 Groups shared by every app: ``system`` (one schema per option), ``solver``, ``rom``,
 ``logger``; then the sections of single apps (``open_loop``, ``closed_loop``, ``feedback``,
 ``mpc``, ``robustness``, ``coarse_to_fine``, ``scaling``, ``large_scale``,
-``rom_comparison``).  Each app has its
+``rom_comparison``, ``pde2d``).  Each app has its
 own root schema (``JobConfig`` plus only the sections it reads), so a job's config and its
 TensorBoard hparams hold nothing of other apps.
 
 One defaults source per model: a system schema's fields and defaults are read from the
-signature of its problem factory in ``torch_ilqr.problems`` (and of the system class it
-forwards ``**params`` to), so ``conf/system/*.yaml`` only overrides.
+signature of its problem factory in ``torch_ilqr.problems`` or ``problems_fem`` (and of the
+system class it forwards ``**params`` to), so ``conf/system/*.yaml`` only overrides.
 
 ``register_configs()`` stores the schemas in Hydra's ConfigStore: ``<app>_schema`` for each
 root schema of ``APP_SCHEMAS`` and ``system/<name>_schema`` for each system; a wrong type or an
@@ -25,7 +25,7 @@ from typing import Any
 
 from omegaconf import MISSING
 
-from torch_ilqr import problems, systems
+from torch_ilqr import problems, problems_fem, systems
 from torch_ilqr.experiment.threads import DEFAULT_THREADS
 
 
@@ -72,8 +72,11 @@ PendulumConfig = system_schema("pendulum", problems.pendulum, systems.InvertedPe
 TwoLinkArmConfig = system_schema("two_link_arm", problems.two_link_arm,
                                  systems.TwoLinkArm.__init__)
 BurgersConfig = system_schema("burgers", problems.burgers)
+Burgers2dConfig = system_schema("burgers2d", problems_fem.burgers2d)
+Fisher2dConfig = system_schema("fisher2d", problems_fem.fisher2d)
 SYSTEM_SCHEMAS = {"pendulum": PendulumConfig, "two_link_arm": TwoLinkArmConfig,
-                  "burgers": BurgersConfig}
+                  "burgers": BurgersConfig, "burgers2d": Burgers2dConfig,
+                  "fisher2d": Fisher2dConfig}
 
 
 # -- solver, rom, logger groups -------------------------------------------------------------------
@@ -245,6 +248,20 @@ class SaturationConfig:
     fractions: list[float] = field(default_factory=lambda: [0.75, 0.5, 0.25, 0.1, 0.05])
 
 
+@dataclass
+class Pde2dConfig:
+    """The 2-D finite-element pipeline (``torch_ilqr.experiment.pde2d``)."""
+
+    # what the controllability side balances besides B: "none", "x0" (the initial state) or
+    # "snapshots" (``snapshots`` states of the uncontrolled full-model rollout, x0 included)
+    x0_input: str = "snapshots"
+    snapshots: int = 11
+    x0_scale: float = 1.0        # weight of those states against the inputs' unit impulses
+    bt_num_eigs: int = 16        # eigenvalues near 0 the low-rank BT looks at first
+    field_times: list[float] = field(default_factory=lambda: [0.0, 0.5, 1.0])  # seconds
+    field_order: int = 0         # the ROM order of the field images; 0: the largest
+
+
 # -- root schemas, one per app --------------------------------------------------------------------
 @dataclass
 class JobConfig:
@@ -311,6 +328,12 @@ class LearnJobConfig(JobConfig):
 
 
 @dataclass
+class Pde2dJobConfig(JobConfig):
+    feedback: FeedbackConfig = field(default_factory=FeedbackConfig)
+    pde2d: Pde2dConfig = field(default_factory=Pde2dConfig)
+
+
+@dataclass
 class SaturationJobConfig(JobConfig):
     saturation: SaturationConfig = field(default_factory=SaturationConfig)
 
@@ -319,7 +342,8 @@ APP_SCHEMAS = {"low_dimensional": JobConfig, "thesis_burgers": ThesisBurgersConf
                "feedback": FeedbackJobConfig, "robustness": RobustnessJobConfig,
                "coarse_to_fine": CoarseToFineJobConfig, "scaling": ScalingJobConfig,
                "large_scale": LargeScaleJobConfig, "rom_comparison": RomComparisonJobConfig,
-               "learn": LearnJobConfig, "saturation": SaturationJobConfig}
+               "learn": LearnJobConfig, "saturation": SaturationJobConfig,
+               "pde2d": Pde2dJobConfig}
 
 
 def register_configs() -> None:
