@@ -14,7 +14,7 @@ defaults:
 
 threads: 1
 rom:
-  orders: [4, 8, 12]
+  orders: [6, 9, 12]     # >= the 6 unstable Fisher modes that BT keeps exactly
 solver:
   max_iter: 100
   progress: true

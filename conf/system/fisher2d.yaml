@@ -12,4 +12,4 @@ amplitude: 0.1
 dt: 0.01
 horizon: 100
 state_weight: 1.0
-input_weight: 0.01
+input_weight: 1.0e-4   # cheap actuation: the ROM-gain feedback drives u back to 0

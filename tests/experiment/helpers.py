@@ -29,7 +29,7 @@ RUNS = {"burgers": "burgers:run_main", "burgers_hsv": "burgers:run_hsv",
         "burgers_rom_comparison": "rom_comparison:run",
         "learn_burgers": "learn:run",
         "pendulum_torque_limit": "saturation:run_pendulum",
-        "burgers_saturation": "saturation:run_burgers"}
+        "burgers_saturation": "saturation:run_burgers", "pde2d": "pde2d:run"}
 
 
 def compose_app(name, overrides=()):
