@@ -77,6 +77,43 @@ def balance(cfg: DictConfig, problem, method: str, orders: list[int], states):
     return proj, [proj.truncate(r) for r in orders]
 
 
+def _member(policy: AffinePolicy, k: int) -> AffinePolicy:
+    def pick(T):
+        return None if T is None else T[k:k + 1]
+    return AffinePolicy(pick(policy.U), pick(policy.Z), pick(policy.K))
+
+
+def deploy_members(problem, ctrl, members: int) -> dict[str, tuple[list[float], Tensor]]:
+    """Open loop and feedback of every member on the FOM: controller -> (costs (K,), X (K,
+    N+1, n)).  When the batch's Newton solve fails (a member's state ran away and made
+    E − dt(A + J_H) singular), the members are rolled out one by one and a failing one gets
+    cost inf and a NaN trajectory."""
+    try:
+        return {name: (finite_or_inf(roll.cost), roll.X)
+                for name, roll in deploy(problem, ctrl).items()}
+    except ValueError as exc:
+        log.warning("batched rollout on the full model failed (%s); one member at a time", exc)
+    out = {}
+    for name in CONTROLLERS:
+        policy = getattr(ctrl, name)
+        costs, X = [], []
+        for k in range(members):
+            observe = None if name == "open_loop" else (lambda x, k=k: ctrl.restrict(x)[k])
+            try:
+                roll = simulate(problem.dynamics, problem.x0, _member(policy, k),
+                                observe=observe, cost=problem.cost)
+                costs.append(finite_or_inf(roll.cost)[0])
+                X.append(roll.X[0])
+            except ValueError as exc:
+                log.warning("%s, member %d: the full model's step failed (%s): cost inf",
+                            name, k, exc)
+                costs.append(math.inf)
+                X.append(torch.full_like(X[0] if X else problem.x0.expand(
+                    problem.horizon + 1, -1), math.nan))
+        out[name] = (costs, torch.stack(X))
+    return out
+
+
 def x0_error(problem, proj) -> float:
     """‖V Wᵀ E x0 − x0‖_M / ‖x0‖_M: how much of x0 the ROM of ``proj`` keeps."""
     rom = problem.system.project(proj)
@@ -94,12 +131,12 @@ def method_entry(cfg: DictConfig, out: Outputs, problem, method: str, orders: li
         res = solve(rom, cfg, logger=out.solver_logger(f"{method}/rom_cost"))
         ctrl = controller_from(cfg, problem, rom, res)
     with out.phase(f"{method}/deploy"):
-        rolls = deploy(problem, ctrl)
+        rolls = deploy_members(problem, ctrl, len(orders))
     entry = {"singular_values": [float(s) for s in proj.singular_values[:max(orders) + 4]],
              "num_exact": int(proj.num_exact), "x0_error": x0_error(problem, projs[-1]),
              "by_order": {}}
-    costs = {name: finite_or_inf(roll.cost) for name, roll in rolls.items()}
-    norms = {name: energy_norm(problem, roll.X) for name, roll in rolls.items()}
+    costs = {name: c for name, (c, _) in rolls.items()}
+    norms = {name: energy_norm(problem, X) for name, (_, X) in rolls.items()}
     iterations = res.iterations.reshape(-1)
     statuses = res.statuses()
     for k, r in enumerate(orders):
@@ -115,7 +152,7 @@ def method_entry(cfg: DictConfig, out: Outputs, problem, method: str, orders: li
         log.info("%s r=%d: ROM cost %.4g (%d it, %s); full model: open loop %.4g, feedback "
                  "%.4g", method, r, row["rom_cost"], row["rom_iterations"], row["rom_status"],
                  row["open_loop"], row["feedback"])
-    return entry, {name: roll.X for name, roll in rolls.items()}
+    return entry, {name: X for name, (_, X) in rolls.items()}
 
 
 def field_figure(problem, times: list[float], rows: dict[str, Tensor], title: str):
