@@ -91,15 +91,18 @@ def test_bounded_pendulum_matches_scipy_slsqp(umax):
     assert bool((res.K[clamped] == 0).all())  # ... and its feedback rows are zero
 
 
-@pytest.mark.slow
 def test_bounded_burgers_rom_matches_scipy_slsqp():
-    p = ti.problems.burgers(n=31, m=2, horizon=40, dt=0.05)
+    """A two-input Burgers BT ROM (backward Euler) over T = 2 on 10 steps: the reference's cost
+    is about 0.1 s an evaluation, so a short horizon keeps SLSQP to seconds."""
+    p = ti.problems.burgers(n=16, m=2, horizon=10, dt=0.2)
     rom = ti.problems.reduce(p, ti.problems.balance(p, "bt", 4))
     U0 = rom.zero_controls()
-    umax = 0.017  # half the unbounded optimum's max |u|
+    free = ti.ILQR(rom.dynamics, rom.cost, tol=1e-13, line_search=True).solve(rom.x0, U0)
+    umax = 0.5 * float(free.U.abs().max())  # half the unbounded optimum's max |u|
     res = ti.ILQR(rom.dynamics, rom.cost, tol=1e-13, line_search=True, u_lower=-umax,
                   u_upper=umax).solve(rom.x0, U0)
     assert res.converged and bool((res.U.abs() <= umax).all())
+    assert bool((res.U.abs() >= umax).any())  # the bound is active
     _, J, sp = shooting(rom.dynamics, _objective(rom.cost), rom.x0, U0, lower=-umax, upper=umax)
     assert sp.success
     assert abs(float(res.cost) - J) <= 1e-6 * J
@@ -201,10 +204,10 @@ def test_autodiff_derivatives_match_finite_differences_and_gauss_newton():
     assert float(L[..., 0, 0].abs().max()) == 0.0 and float(LN[..., 0, 0].abs().max()) == 0.0
 
 
-@pytest.mark.slow
 def test_huber_tracking_cost_matches_scipy_slsqp():
-    """A smooth L1 (pseudo-Huber) tracking cost on both angle and torque: non-quadratic."""
-    dyn, _, x0, U0 = _pendulum()
+    """A smooth L1 (pseudo-Huber) tracking cost on both angle and torque: non-quadratic.
+    T = 1 on 20 steps (SLSQP needs ~25 iterations per unknown)."""
+    dyn, _, x0, U0 = _pendulum(N=20, dt=0.05)
     delta = 0.5
 
     def huber(r):

@@ -90,8 +90,7 @@ def test_pendulum_x0_mass_and_cost(method):
              leaves[:2] if method == "backward_euler" else leaves)
 
 
-@pytest.mark.parametrize("which", ["R", pytest.param("all", marks=pytest.mark.slow)])
-def test_arm_rk4_x0_cost_and_running_target(which):
+def test_arm_rk4_x0_cost_and_running_target():
     p = problems.two_link_arm(horizon=20, dt=0.03, r=1e-3)
     R = p.cost.R.clone().requires_grad_(True)
     target = p.cost.target.clone().requires_grad_(True)
@@ -99,7 +98,7 @@ def test_arm_rk4_x0_cost_and_running_target(which):
     Q = (0.01 * torch.eye(4)).requires_grad_(True)
     cost = ti.QuadraticCost(Q, R, p.cost.Qf, target=target, running_target=running)
     check_fd(ti.ILQR(p.dynamics, cost, **TOL), p.x0, p.zero_controls(),
-             [R] if which == "R" else [R, target, running, Q])
+             [R, target, running, Q])
 
 
 def _lti(n=3, m=2, N=12, dt=0.1):
@@ -141,14 +140,13 @@ def _rom():
     return rom
 
 
-@pytest.mark.parametrize("which", ["A", pytest.param("all", marks=pytest.mark.slow)])
-def test_burgers_rom_backward_euler_matrices(which):
+def test_burgers_rom_backward_euler_matrices():
     rom = _rom()
     s = rom.system
     Qr = rom.cost.Q.clone().requires_grad_(True)
     cost = ti.QuadraticCost(Qr, rom.cost.R, rom.cost.Qf)
     check_fd(ti.ILQR(rom.dynamics, cost, **TOL), rom.x0, rom.zero_controls(),
-             [s.A] if which == "A" else [s.A, s.B, s.G.G3, Qr])
+             [s.A, s.B, s.G.G3, Qr])
 
 
 def test_batch_equals_separate_solves_per_member_target():
@@ -258,7 +256,6 @@ def test_unrolled_tends_to_implicit():
     assert errs[1] < 1e-6 * float(g_imp.norm()) < errs[0]
 
 
-@pytest.mark.slow
 def test_per_member_model_viscosity_batch():
     """A per-member model (ViscosityBatch reads its member from the leading dim): FD of the
     factors, and the Lagrangian Hessian's vmap over directions keeps members apart."""

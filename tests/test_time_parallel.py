@@ -248,9 +248,10 @@ def test_float32_and_devices(device):
         torch.testing.assert_close(res64.cost.cpu(), ref.cost, rtol=1e-8, atol=0)
 
 
-@pytest.mark.slow
 def test_burgers_n101_and_its_rom_reach_the_sequential_optimum():
-    fom = ti.problems.burgers(n=101, horizon=100)
+    """The thesis mesh (n = 101, T = 1) on 40 steps: the FOM still needs ~27 line-searched
+    iterations from zero controls."""
+    fom = ti.problems.burgers(n=101, horizon=40, dt=0.025)
     rom = ti.problems.reduce(fom, ti.problems.balance(fom, order=5))
     for p in (rom, fom):
         seq, par = _both((p.dynamics, p.cost), p.x0, p.zero_controls(), line_search=True)
