@@ -5,7 +5,11 @@ import torch
 
 import torch_ilqr as ti
 
-DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+# A device-parametrized test takes `DEVICES`: its CUDA case carries the `gpu` marker (run them
+# alone with `pytest -m gpu`) and is reported as skipped, with the reason, where CUDA is absent.
+CUDA = pytest.param("cuda", marks=[pytest.mark.gpu, pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="CUDA not available")])
+DEVICES = ["cpu", CUDA]
 
 
 @pytest.fixture(autouse=True)

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import torch_ilqr as ti
-from tests.conftest import linear_dynamics, random_controllable
+from tests.conftest import DEVICES, linear_dynamics, random_controllable
 
 
 @pytest.mark.parametrize("n,m,seed", [(2, 1, 0), (4, 2, 1), (6, 3, 2)])
@@ -175,7 +175,7 @@ def test_multistart_keeps_the_best_of_the_batch():
     torch.testing.assert_close(best.U, batch.U[index])
 
 
-@pytest.mark.parametrize("device", ["cpu"] + (["cuda"] if torch.cuda.is_available() else []))
+@pytest.mark.parametrize("device", DEVICES)
 def test_float32_solves_with_looser_tolerance(device):
     from tests.conftest import pendulum_problem
 
