@@ -13,7 +13,9 @@ gradients for the implicit-gradient case):
     sequential and time-parallel;
   * implicit gradients of the batch's total cost by x0 and by the pendulum's mass, batch 10^3;
   * the main job's ROM solve: the Burgers problem (n = 101, m = 5, N = 500), its BT ROMs of
-    orders 1, 3, ..., 25 as one zero-padded batch (``problems.balance`` / ``problems.reduce``).
+    orders 1, 3 and 5 as one zero-padded batch (``problems.balance`` / ``problems.reduce``).
+    (Orders 7 to 25 of the main job's list need 50 to 60+ line-searched iterations to tol 1e-10,
+    about 3 minutes for the 13 members on one CPU core: too long for the reference side.)
 
 Bounds (exit status 1 when one is exceeded, or a member did not converge): the stopping rule
 leaves the cost within ~tol of the optimum on either side, so costs must agree to 100 tol; the
@@ -103,11 +105,11 @@ def gradient_case(horizon: int, batch: int) -> Case:
 
 
 def burgers_roms(quick: bool) -> ti.problems.Problem:
-    """The main job's BT ROM batch (orders 1, 3, ..., 25 of the default Burgers problem)."""
+    """The main job's BT ROM batch (orders 1, 3, 5 of the default Burgers problem)."""
     if quick:
         fom, orders = ti.problems.burgers(n=24, dt=0.05, horizon=20), [1, 3]
     else:
-        fom, orders = ti.problems.burgers(), list(range(1, 26, 2))
+        fom, orders = ti.problems.burgers(), [1, 3, 5]
     proj = ti.problems.balance(fom, "bt", max(orders))
     return ti.problems.reduce(fom, [proj.truncate(r) for r in orders])
 
@@ -152,15 +154,14 @@ def measure(case: Case, device: str) -> dict:
             "converged": f"{ref_ok} / {got_ok}", "diffs": diffs, "ok": ok}
 
 
-def table(rows: list[dict], device: str) -> str:
-    head = (f"| case | batch | cpu s | {device} s | converged (cpu / {device}) | "
-            "max rel. difference | ok |")
-    lines = [head, "|" + "---|" * 7]
-    for r in rows:
-        diffs = ", ".join(f"{k} {v:.1e}" for k, v in r["diffs"].items())
-        lines.append(f"| {r['case']} | {r['batch']} | {r['cpu_s']:.2f} | {r['device_s']:.2f} | "
-                     f"{r['converged']} | {diffs} | {'yes' if r['ok'] else 'NO'} |")
-    return "\n".join(lines)
+HEADER = ("| case | batch | cpu s | {device} s | converged (cpu / {device}) | "
+          "max rel. difference | ok |\n" + "|---" * 7 + "|")
+
+
+def table_row(r: dict) -> str:
+    diffs = ", ".join(f"{k} {v:.1e}" for k, v in r["diffs"].items())
+    return (f"| {r['case']} | {r['batch']} | {r['cpu_s']:.2f} | {r['device_s']:.2f} | "
+            f"{r['converged']} | {diffs} | {'yes' if r['ok'] else 'NO'} |")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -183,8 +184,11 @@ def main(argv=None) -> int:
     warm_up = solve_case("warm-up", ti.problems.pendulum(horizon=10), 2)
     for device in {"cpu", args.device}:
         warm_up.run(device)
-    rows = [measure(c, args.device) for c in cases(args.quick)]
-    print(table(rows, args.device))
+    print(HEADER.format(device=args.device), flush=True)
+    rows = []
+    for case in cases(args.quick):  # a row as soon as it is measured
+        rows.append(measure(case, args.device))
+        print(table_row(rows[-1]), flush=True)
     print(f"bounds: cost {COST_BOUND:.0e}, controls and gradients {SOLUTION_BOUND:.0e} "
           f"(tol = {TOL:.0e})")
     return 0 if all(r["ok"] for r in rows) else 1

@@ -1,5 +1,5 @@
 """Running the Hydra apps in tests: compose a config, run an app in-process or in a subprocess,
-read TensorBoard scalars back."""
+find (and kill) a sweep's job process, summarize a sweep, read TensorBoard scalars back."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import torch
@@ -32,9 +33,10 @@ RUNS = {"burgers": "burgers:run_main", "burgers_hsv": "burgers:run_hsv",
         "burgers_saturation": "saturation:run_burgers"}
 
 
-def compose_app(name, overrides=()):
+def compose_app(name, overrides=(), **options):
+    """``options`` go to hydra.compose (e.g. return_hydra_config=True)."""
     with initialize_config_dir(version_base="1.3", config_dir=str(CONF)):
-        return compose(name, overrides=list(overrides))
+        return compose(name, overrides=list(overrides), **options)
 
 
 def app_run(app: str):
@@ -68,6 +70,43 @@ def run_app(app, *overrides, multirun=False, check=True):
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     if check and proc.returncode != 0:
         raise AssertionError(f"{app} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    return proc
+
+
+def descendants(pid: int) -> list[int]:
+    """Every process below pid (Linux /proc): a launcher's job may run in a grandchild."""
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    children = [int(c) for c in path.read_text().split()] if path.exists() else []
+    return [d for c in children for d in (c, *descendants(c))]
+
+
+def opens(pid: int, needle: str) -> bool:
+    """Whether process pid has a file open whose path contains needle (its job log)."""
+    try:
+        return any(needle in os.readlink(fd) for fd in Path(f"/proc/{pid}/fd").iterdir())
+    except OSError:
+        return False
+
+
+def job_process(proc: subprocess.Popen, needle: str, timeout_s: float = 120) -> int | None:
+    """The pid of the job of sweep ``proc`` whose open log path contains ``needle``, polled
+    every 50 ms while the sweep runs (None when it never showed up)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        pid = next((c for c in descendants(proc.pid) if opens(c, needle)), None)
+        if pid is not None:
+            return pid
+        time.sleep(0.05)
+    return None
+
+
+def summarize_sweep(sweep: Path, *args: str) -> subprocess.CompletedProcess:
+    """experiments/summarize.py on a sweep folder, in a subprocess; asserts it succeeded."""
+    _, env = app_command("summarize")
+    proc = subprocess.run([sys.executable, str(REPO / "experiments" / "summarize.py"),
+                           str(sweep), *args], env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
     return proc
 
 

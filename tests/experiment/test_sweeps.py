@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.experiment.helpers import REPO, app_command, run_app
+from tests.experiment.helpers import REPO, app_command, job_process, run_app, summarize_sweep
 from torch_ilqr.experiment.summarize import main as summarize
 
 TINY = ["system.n=24", "system.horizon=40", "rom.order=3", "rom.method=bt",
@@ -103,19 +103,6 @@ def test_summarize_fails_clearly_on_a_metric_that_is_nowhere(tmp_path, capsys):
     assert "no jobs" in capsys.readouterr().err
 
 
-def _children(pid: int) -> list[int]:
-    path = Path(f"/proc/{pid}/task/{pid}/children")
-    return [int(c) for c in path.read_text().split()] if path.exists() else []
-
-
-def _opens(pid: int, needle: str) -> bool:
-    """Whether process pid has a file open whose path contains needle (its job log)."""
-    try:
-        return any(needle in os.readlink(fd) for fd in Path(f"/proc/{pid}/fd").iterdir())
-    except OSError:
-        return False
-
-
 @pytest.mark.app
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
 def test_a_killed_job_loses_only_itself(tmp_path):
@@ -126,10 +113,7 @@ def test_a_killed_job_loses_only_itself(tmp_path):
     cmd, env = app_command("burgers_closed_loop", *args, multirun=True)
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
-    victim, deadline = None, time.monotonic() + 120
-    while victim is None and time.monotonic() < deadline and proc.poll() is None:
-        victim = next((c for c in _children(proc.pid) if _opens(c, "max_iter=3000")), None)
-        time.sleep(0.05)
+    victim = job_process(proc, "max_iter=3000")
     assert victim is not None, "job #0 never started"
     time.sleep(0.5)
     os.kill(victim, signal.SIGKILL)
@@ -139,10 +123,7 @@ def test_a_killed_job_loses_only_itself(tmp_path):
     done = {p.parent.name: json.loads(p.read_text()) for p in sweep.glob("*/results.json")}
     assert len(done) == 2 and all(r["bt"]["fom_cost"] > 0 for r in done.values())
     assert not any("max_iter=3000" in name for name in done)
-    summary = subprocess.run([sys.executable, str(REPO / "experiments" / "summarize.py"),
-                              str(sweep), "--x", "solver.max_iter"], env=env,
-                             capture_output=True, text=True, timeout=120)
-    assert summary.returncode == 0, summary.stderr
+    summary = summarize_sweep(sweep, "--x", "solver.max_iter")
     assert "3 jobs: 2 ok, 0 failed, 1 missing." in summary.stdout
 
 
@@ -246,3 +227,66 @@ def test_non_finite_values_stay_out_of_tensorboard_scalars(tmp_path):
     for value in (1.5, float("inf"), float("nan"), -float("inf")):
         out.scalar("open_loop/bt_error", value, 3)
     assert written == [("open_loop/bt_error", 1.5, 3)]
+
+
+SLURM = REPO / "conf" / "hydra" / "launcher" / "slurm.yaml"
+
+
+def _slurm_settings_for_submitit_local() -> list[str]:
+    """conf/hydra/launcher/slurm.yaml as hydra.launcher overrides of submitit's local executor:
+    its resource keys (timeout, cpus, memory, nodes, tasks) carried over; the keys only sbatch
+    reads (array_parallelism, setup) must be the SLURM launcher's own fields."""
+    from hydra_plugins.hydra_submitit_launcher.config import LocalQueueConf, SlurmQueueConf
+
+    settings = {k: v for k, v in yaml.safe_load(SLURM.read_text()).items() if k != "defaults"}
+    local = set(LocalQueueConf.__dataclass_fields__)
+    slurm_only = set(settings) - local
+    assert slurm_only <= set(SlurmQueueConf.__dataclass_fields__), slurm_only
+    assert {"timeout_min", "cpus_per_task", "mem_gb"} <= set(settings) & local
+    return [f"hydra.launcher.{k}={v}" for k, v in settings.items() if k in local]
+
+
+def test_the_slurm_launcher_config_composes():
+    from tests.experiment.helpers import compose_app
+
+    cfg = compose_app("burgers_closed_loop", ["hydra/launcher=slurm"], return_hydra_config=True)
+    launcher = cfg.hydra.launcher
+    assert launcher._target_.endswith("SlurmLauncher")
+    for key, value in yaml.safe_load(SLURM.read_text()).items():
+        if key != "defaults":
+            assert launcher[key] == value, key
+
+
+@pytest.mark.app
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux /proc")
+def test_slurm_settings_through_submitit_local_kill_resume_summarize(tmp_path):
+    """What a SLURM sweep does, on this machine (submitit runs each job in its own process as
+    sbatch would).  Unlike local_processes, a killed job fails the whole sweep command (submitit
+    raises while collecting its result), though the other job's results stay; resume=true then
+    reruns only the killed job, and summarize counts both states."""
+    sweep = tmp_path / "sweep"
+    args = [f"hydra.sweep.dir={sweep}", "hydra/launcher=submitit_local",
+            *_slurm_settings_for_submitit_local(), *TINY, "solver.max_iter=4,5"]
+    cmd, env = app_command("burgers_closed_loop", *args, multirun=True)
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    victim = job_process(proc, "max_iter=4")
+    assert victim is not None, "job #0 never started"
+    os.kill(victim, signal.SIGSTOP)  # held until job #1 is done: then killed, whatever the timing
+    deadline = time.monotonic() + 300
+    while not list(sweep.glob("*max_iter=5*/results.json")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    os.kill(victim, signal.SIGKILL)
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode != 0 and "has not produced any output" in out, out[-3000:]
+    done = list(sweep.glob("*/results.json"))
+    assert len(done) == 1 and "max_iter=5" in done[0].parent.name
+    assert "2 jobs: 1 ok, 0 failed, 1 missing." in summarize_sweep(sweep).stdout
+    kept = done[0]
+    marked = {**json.loads(kept.read_text()), "marker": "from the first run"}
+    kept.write_text(json.dumps(marked))
+    run_app("burgers_closed_loop", *args, "resume=true", multirun=True)
+    assert json.loads(kept.read_text()) == marked  # skipped: not rerun, not rewritten
+    rerun = [p for p in sweep.glob("*/results.json") if p != kept]
+    assert len(rerun) == 1 and json.loads(rerun[0].read_text())["bt"]["fom_cost"] > 0
+    assert "2 jobs: 2 ok, 0 failed, 0 missing." in summarize_sweep(sweep).stdout

@@ -2,6 +2,10 @@
 #   python experiments/burgers_closed_loop.py -m hydra/launcher=slurm \
 #       hydra.launcher.partition=<yours> rom.method=bt,lqgbt rom.order=1,3,5
 # Each job runs in its own process (no worker reuse); results land in the sweep dir as usual.
+# Unlike local_processes, one killed or failed job makes the sweep command itself fail (submitit
+# raises while collecting that job's result): the other jobs keep their results, `resume=true`
+# reruns only the missing ones, and experiments/summarize.py counts them (tested with these
+# settings through hydra/launcher=submitit_local, tests/experiment/test_sweeps.py).
 defaults:
   - submitit_slurm
 
