@@ -203,7 +203,8 @@ def to_numpy(t: Tensor):
     return t.detach().cpu().numpy()
 
 
-_PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__)) + os.sep
+# the torch_ilqr package (this module sits in its _internal/ subpackage)
+_PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.sep
 
 
 def warn_at_caller(message: str, category: type[Warning]) -> None:
