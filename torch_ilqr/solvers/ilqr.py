@@ -9,6 +9,7 @@ regularization, and members that stopped cost no further work.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from collections.abc import Sequence
@@ -33,11 +34,71 @@ from torch_ilqr.lq.riccati import (
 from torch_ilqr.solvers import implicit as implicit
 from torch_ilqr.solvers import time_parallel as _tp
 from torch_ilqr.solvers.bounds import ControlBounds, check_bounds
-from torch_ilqr.solvers.iterations import finish, progress_bar, report
+from torch_ilqr.solvers.iterations import Members, converged, iterate, levenberg_marquardt, rows
 from torch_ilqr.solvers.result import ILQRResult, Status
 
 DEFAULT_ALPHAS = tuple(0.5**i for i in range(10))
 STEP_CONTROLS = ("relative", "proximal")
+MODES = ("sequential", "time-parallel")
+# time_parallel="auto" (docs/time_parallel.md, "Choosing the mode"): the time-parallel mode
+# for a line-searched, unbounded QuadraticCost problem with n <= AUTO_MAX_STATES on a CPU,
+# without grad, at batch <= AUTO_MAX_BATCH (measured: there it reaches the sequential
+# optimum several times faster; at n = 101 and from batch ~1024 the sequential mode is
+# as fast or faster)
+AUTO_MAX_STATES = 32
+AUTO_MAX_BATCH = 256
+# solves with at most this many B·N·(n+m)² entries run with one intra-op thread
+# (docs/time_parallel.md, "Threads on a shared CPU")
+ONE_THREAD_MAX_WORK = 2**20
+
+
+@dataclasses.dataclass(frozen=True)
+class LineSearch:
+    """Options of the line search and its regularization: ``ILQR(..., line_search=
+    LineSearch(...))`` (line search on); ``ILQR``'s keywords of the same names build one.
+
+    alphas: the step sizes tried, largest first, in (0, 1].  armijo: the sufficient-decrease
+    fraction of the model's expected decrease.  regularization: the first shift μ (with
+    line_search=False a fixed one).  reg_factor, reg_min, reg_max: the shift's schedule
+    (× reg_factor after a failed step, ÷ after a success, 0 below reg_min,
+    LINE_SEARCH_FAILED above reg_max).  step_control: "relative" (μ tr Q_uu / m) or
+    "proximal" (an absolute μ with a trust-region update; docs/general_costs.md).
+    """
+
+    alphas: tuple[float, ...] = DEFAULT_ALPHAS
+    armijo: float = 1e-4
+    regularization: float = 0.0
+    reg_factor: float = 10.0
+    reg_min: float = 1e-8
+    reg_max: float = 1e8
+    step_control: str = "relative"
+
+    def __post_init__(self):
+        alphas = tuple(float(a) for a in self.alphas)
+        if not alphas or any(not 0 < a <= 1 for a in alphas):
+            raise ValueError(f"alphas must be a non-empty sequence in (0, 1], got {alphas}")
+        object.__setattr__(self, "alphas", alphas)
+        for name in ("armijo", "regularization", "reg_factor", "reg_min", "reg_max"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        if not self.regularization >= 0:
+            raise ValueError(f"regularization must be >= 0, got {self.regularization}")
+        if self.step_control not in STEP_CONTROLS:
+            raise ValueError(f"step_control must be one of {STEP_CONTROLS}, got "
+                             f"{self.step_control!r}")
+
+
+def _line_search_options(line_search, **keywords) -> tuple[bool, LineSearch]:
+    """ILQR's ``line_search`` (bool or LineSearch) and the keywords of LineSearch's fields as
+    (line search on, options); a LineSearch together with a changed keyword is an error."""
+    if isinstance(line_search, LineSearch):
+        default = LineSearch()
+        changed = sorted(k for k, v in LineSearch(**keywords).__dict__.items()
+                         if v != getattr(default, k))
+        if changed:
+            raise ValueError(f"line_search=LineSearch(...) and the keywords {changed} both "
+                             "given: set them in the LineSearch")
+        return True, line_search
+    return bool(line_search), LineSearch(**keywords)
 
 
 class _ProximalModel(StageModels):
@@ -111,8 +172,47 @@ def _forward(dynamics, X: Tensor, U: Tensor, G: Tensor, alpha, F: Jacobians | No
     return torch.stack(xs, dim=1), torch.stack(us, dim=1)
 
 
-def _rows(idx: Tensor, *tensors: Tensor) -> tuple[Tensor, ...]:
-    return tuple(t.index_select(0, idx) for t in tensors)
+class SequentialMode:
+    """The sequential iteration as a mode of ``iterations.iterate``: linearize about the
+    rollout, the backward pass, then the line search (or Algorithm 1's full step).
+    State: X, U, J, mu, nu (the proximal schedule's growth factor), G."""
+
+    name = "sequential"
+
+    def __init__(self, ilqr: ILQR):
+        self.s = ilqr
+
+    def start(self, members: Members, x0: Tensor, U: Tensor, X0=None):
+        X = members.dyn.rollout(x0, U)
+        J = members.cost.evaluate(X, U)
+        nu = torch.full((x0.shape[0],), 2.0, dtype=x0.dtype, device=x0.device)
+        return {"X": X, "U": U, "J": J, "nu": nu}, finite_rows(X, J)
+
+    def step(self, members: Members, state):
+        s, dyn, cost, box = self.s, members.dyn, members.cost, members.box
+        X, U, J, mu, nu = (state[k] for k in ("X", "U", "J", "mu", "nu"))
+        jac = s._linearize(dyn, cost, X, U, box)
+        bw = s._backward_pass(jac, X, U, cost, mu, box)
+        if s.line_search:
+            Xn, Un, Jn, status, mu, nu = s._line_search(dyn, cost, X, U, J, bw, mu, nu, jac, box)
+        else:
+            Xn, Un, Jn, status = s._full_step(dyn, cost, X, U, J, bw, jac, box)
+        return {"X": Xn, "U": Un, "J": Jn, "nu": nu, "mu": mu, "G": bw.G}, status
+
+
+@contextlib.contextmanager
+def _one_thread_if_small(work: int):
+    """One torch intra-op thread inside the block when ``work`` <= ONE_THREAD_MAX_WORK (small
+    solves gain nothing from more and collapse beside a busy neighbour); restored after."""
+    threads = torch.get_num_threads()
+    if threads == 1 or work > ONE_THREAD_MAX_WORK:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 class ILQR(nn.Module):
@@ -150,6 +250,15 @@ class ILQR(nn.Module):
     With ``time_parallel=True`` the bounds are handled by active-set LQ steps
     (``torch_ilqr.lq.parallel_box``), the line search projecting onto the box.
 
+    ``line_search``: a bool, or a ``LineSearch`` holding alphas, armijo, regularization,
+    reg_factor, reg_min, reg_max and step_control (the keywords of those names build one).
+    ``time_parallel``: "auto" (default) runs the time-parallel mode
+    (``torch_ilqr.solvers.time_parallel``, the same optimum) where it was measured faster
+    and the sequential mode elsewhere (``choose_mode``; docs/time_parallel.md, "Choosing
+    the mode"); the thesis's Algorithm 1 (line_search=False) is always sequential.  False
+    forces the sequential mode, True or a ``TimeParallel`` the time-parallel one.
+    ``result.mode`` and ``options()["mode"]`` tell which.
+
     ``backward`` (the sequential mode's backward pass): "auto" (default) compiles it
     (``compiled_lq.riccati_backward``, one loop per member; numba installed) for an unbounded
     ``QuadraticCost`` on CPU tensors without grad, with A_k in CSC form where the dynamics
@@ -165,7 +274,7 @@ class ILQR(nn.Module):
         *,
         tol: float = 1e-6,
         max_iter: int = 500,
-        line_search: bool = False,
+        line_search: bool | LineSearch = False,
         regularization: float = 0.0,
         alphas: Sequence[float] = DEFAULT_ALPHAS,
         armijo: float = 1e-4,
@@ -175,7 +284,7 @@ class ILQR(nn.Module):
         logger=None,
         progress: bool = False,
         memory_budget: float | None = None,
-        time_parallel=False,
+        time_parallel="auto",
         u_lower=None,
         u_upper=None,
         backward: str = "auto",
@@ -193,45 +302,95 @@ class ILQR(nn.Module):
             raise ValueError(f"tol must be >= 0, got {tol}")
         if int(max_iter) < 1:
             raise ValueError(f"max_iter must be >= 1, got {max_iter}")
-        if not regularization >= 0:
-            raise ValueError(f"regularization must be >= 0, got {regularization}")
-        alphas = tuple(float(a) for a in alphas)
-        if not alphas or any(not 0 < a <= 1 for a in alphas):
-            raise ValueError(f"alphas must be a non-empty sequence in (0, 1], got {alphas}")
         self.dynamics = dynamics
         self.cost = cost
         self.tol = float(tol)
         self.max_iter = int(max_iter)
-        self.line_search = bool(line_search)
-        self.regularization = float(regularization)
-        self.alphas = alphas
-        self.armijo = float(armijo)
-        self.reg_factor = float(reg_factor)
-        self.reg_min = float(reg_min)
-        self.reg_max = float(reg_max)
+        self.line_search, self.line_search_options = _line_search_options(
+            line_search, alphas=alphas, armijo=armijo, regularization=regularization,
+            reg_factor=reg_factor, reg_min=reg_min, reg_max=reg_max, step_control=step_control)
         self.logger = logger
         self.progress = progress
         if memory_budget is not None and not memory_budget > 0:
             raise ValueError(f"memory_budget must be > 0 bytes or None, got {memory_budget}")
         self.memory_budget = memory_budget
-        self.time_parallel = _tp.options(time_parallel)
         self.bounds = check_bounds(u_lower, u_upper)  # (lower, upper) or None
         if backward not in BACKWARD_METHODS:
             raise ValueError(f"backward must be one of {BACKWARD_METHODS}, got {backward!r}")
         self.backward = backward
-        if step_control not in STEP_CONTROLS:
-            raise ValueError(f"step_control must be one of {STEP_CONTROLS}, got {step_control!r}")
-        self.step_control = step_control
         if step_control == "proximal" and backward == "compiled":
             raise ValueError('step_control="proximal" runs the torch backward pass; use '
                              'backward="auto" or "torch"')
+        self.auto_mode = isinstance(time_parallel, str) and time_parallel == "auto"
+        if self.auto_mode:
+            self.auto_sequential_reason = self._sequential_reason()
+            eligible = self.auto_sequential_reason is None
+            self.time_parallel = _tp.TimeParallel() if eligible else None
+        else:
+            self.auto_sequential_reason = None
+            self.time_parallel = _tp.options(time_parallel)
         if self.time_parallel is not None and not isinstance(cost, QuadraticCost):
             raise ValueError("time_parallel=True supports a QuadraticCost only; use the "
                              "sequential mode (time_parallel=False) for an AutodiffCost")
 
+    # -- the options ------------------------------------------------------------------------
+    alphas = property(lambda self: self.line_search_options.alphas)
+    armijo = property(lambda self: self.line_search_options.armijo)
+    regularization = property(lambda self: self.line_search_options.regularization)
+    reg_factor = property(lambda self: self.line_search_options.reg_factor)
+    reg_min = property(lambda self: self.line_search_options.reg_min)
+    reg_max = property(lambda self: self.line_search_options.reg_max)
+    step_control = property(lambda self: self.line_search_options.step_control)
+
+    def _sequential_reason(self) -> str | None:
+        """Why time_parallel="auto" keeps this solver sequential whatever the input, or None
+        (then ``choose_mode`` decides per solve)."""
+        if not isinstance(self.cost, QuadraticCost):
+            return "the cost is not a QuadraticCost"
+        if not self.line_search:
+            return "line_search=False (the thesis's Algorithm 1)"
+        if self.step_control != "relative":
+            return f"step_control={self.step_control!r}"
+        if self.bounds is not None:
+            return "control bounds"
+        if self.backward != "auto":
+            return f"backward={self.backward!r} (a sequential-mode option)"
+        if self.dynamics.state_dim > AUTO_MAX_STATES:
+            return f"n = {self.dynamics.state_dim} > {AUTO_MAX_STATES}"
+        return None
+
+    @property
+    def mode(self) -> str:
+        """"sequential", "time-parallel", or "auto" (chosen per solve by ``choose_mode``)."""
+        if self.time_parallel is None:
+            return "sequential"
+        return "auto" if self.auto_mode else "time-parallel"
+
+    def choose_mode(self, batch: int, device, grad: bool = False, states: bool = False) -> str:
+        """The mode a solve of ``batch`` members on ``device`` runs in ("sequential" or
+        "time-parallel"); ``grad``: it needs implicit gradients; ``states``: X0 is given."""
+        if self.mode != "auto":
+            return self.mode
+        if states:
+            return "time-parallel"
+        fast = (torch.device(device).type == "cpu" and not grad and batch <= AUTO_MAX_BATCH)
+        return "time-parallel" if fast else "sequential"
+
+    def options(self) -> dict:
+        """Every option that can change a solve's answer, by name (``time_parallel``: the
+        TimeParallel options, None or "auto"; ``mode``: as the property)."""
+        return {"tol": self.tol, "max_iter": self.max_iter, "line_search": self.line_search,
+                **dataclasses.asdict(self.line_search_options),
+                "time_parallel": "auto" if self.mode == "auto" else self.time_parallel,
+                "mode": self.mode, "bounds": self.bounds, "backward": self.backward,
+                "memory_budget": self.memory_budget}
+
     def extra_repr(self) -> str:
+        mode = self.mode
+        if self.auto_sequential_reason is not None:
+            mode += f" (auto: {self.auto_sequential_reason})"
         return (f"tol={self.tol}, max_iter={self.max_iter}, line_search={self.line_search}, "
-                f"regularization={self.regularization}")
+                f"regularization={self.regularization}, mode={mode}")
 
     # -- input handling --------------------------------------------------------------------
     def _batch_inputs(self, x0, U0) -> tuple[Tensor, Tensor, bool]:
@@ -251,34 +410,49 @@ class ILQR(nn.Module):
         ``X0`` (N+1, n) or (B, N+1, n): the first state trajectory of the time-parallel mode
         (multiple shooting: e.g. an MPC warm start's shifted states; X0[:, 0] is replaced by
         x0), instead of its ``TimeParallel.init``; a ValueError in the sequential mode, whose
-        iterates are always rollouts.
+        iterates are always rollouts.  ``result.mode`` says which mode ran (``choose_mode``).
 
         With ``memory_budget`` (bytes) a batch whose per-iteration storage (Jacobians, gains,
         trajectories: about ``bytes_per_member`` each) exceeds it is solved in chunks of
         members, one after the other; results are identical to one batch.
         When x0 or a cost/dynamics tensor requires grad (and grad mode is on), X, U and cost
         carry implicit gradients (``torch_ilqr.solvers.implicit``, docs/differentiable.md).
+        A small solve (at most ``ONE_THREAD_MAX_WORK`` entries B·N·(n+m)²) runs with one
+        intra-op thread, restored afterwards.
         """
         grad = implicit.needs_grad(self, x0)
-        result, unbatched = self._solve(x0, U0, logger, progress, X0)
-        if grad:
-            result = implicit.attach(self, result, x0)
+        with _one_thread_if_small(self._work(x0, U0)):
+            result, unbatched = self._solve(x0, U0, logger, progress, X0, grad)
+            if grad:
+                result = implicit.attach(self, result, x0)
         return result.squeeze_batch() if unbatched else result
 
+    def _work(self, x0, U0) -> int:
+        """B·N·(n+m)², the size that decides the thread count (0 for malformed input, which
+        ``_batch_inputs`` then rejects)."""
+        shape_x, shape_u = getattr(x0, "shape", ()), getattr(U0, "shape", ())
+        if len(shape_u) < 2:
+            return 0
+        batch = shape_x[0] if len(shape_x) == 2 else (shape_u[0] if len(shape_u) == 3 else 1)
+        width = self.dynamics.state_dim + self.dynamics.control_dim
+        return int(batch) * int(shape_u[-2]) * width * width
+
     @torch.no_grad()
-    def _solve(self, x0, U0, logger, progress, X0=None) -> tuple[ILQRResult, bool]:
+    def _solve(self, x0, U0, logger, progress, X0=None, grad: bool = False
+               ) -> tuple[ILQRResult, bool]:
         start = time.perf_counter()
         x0, U, unbatched = self._batch_inputs(x0, U0)
         X0 = self._initial_states(X0, x0, U)
+        mode = self.choose_mode(x0.shape[0], x0.device, grad, X0 is not None)
         logger = self.logger if logger is None else logger
         progress = self.progress if progress is None else progress
         box = ControlBounds.resolve(self.bounds, U)
-        chunk = self.chunk_size(U.shape[1], x0.element_size())
+        chunk = self.chunk_size(U.shape[1], x0.element_size(), mode)
         if chunk < x0.shape[0]:
-            result = self._solve_in_chunks(x0, U, chunk, logger, progress, box, X0)
+            result = self._solve_in_chunks(x0, U, chunk, logger, progress, box, X0, mode)
         else:
             result = self._solve_batch(x0, U, self.dynamics, self.cost.like(x0), logger,
-                                       progress, box, X0)
+                                       progress, box, X0, mode)
         result = dataclasses.replace(result, wall_time=time.perf_counter() - start)
         return result, unbatched
 
@@ -287,8 +461,11 @@ class ILQR(nn.Module):
         if X0 is None:
             return None
         if self.time_parallel is None:
+            reason = self.auto_sequential_reason
             raise ValueError("X0 (a first state trajectory) needs time_parallel=True: the "
-                             "sequential solver's iterates are rollouts of U0")
+                             "sequential solver's iterates are rollouts of U0"
+                             + (f" (time_parallel='auto' is sequential here: {reason})"
+                                if reason else ""))
         B, N, n = x0.shape[0], U.shape[1], x0.shape[1]
         X0 = torch.as_tensor(X0, dtype=x0.dtype, device=x0.device)
         if X0.shape not in ((N + 1, n), (B, N + 1, n)):
@@ -300,79 +477,50 @@ class ILQR(nn.Module):
         X0[:, 0] = x0
         return X0
 
-    def bytes_per_member(self, horizon: int, itemsize: int = 8) -> int:
-        """Storage one member needs per iteration: Jacobians, their augmented copy, gains."""
+    def bytes_per_member(self, horizon: int, itemsize: int = 8, mode: str | None = None) -> int:
+        """Storage one member needs per iteration: Jacobians, their augmented copy, gains.
+        ``mode``: "sequential" or "time-parallel" (None: this solver's, the larger under
+        "auto")."""
         n, m = self.dynamics.state_dim, self.dynamics.control_dim
-        if self.time_parallel is not None:
-            return _tp.bytes_per_member(n, m, horizon, itemsize)
-        return itemsize * horizon * (n * (n + m) + (n + 1) * (n + m + 1) + m * (n + 1) + 4 * n)
+        sequential = itemsize * horizon * (n * (n + m) + (n + 1) * (n + m + 1) + m * (n + 1)
+                                           + 4 * n)
+        parallel = _tp.bytes_per_member(n, m, horizon, itemsize)
+        mode = self.mode if mode is None else mode
+        return {"sequential": sequential, "time-parallel": parallel,
+                "auto": max(sequential, parallel)}[mode]
 
-    def chunk_size(self, horizon: int, itemsize: int = 8) -> int:
+    def chunk_size(self, horizon: int, itemsize: int = 8, mode: str | None = None) -> int:
         """Members per chunk under ``memory_budget`` (a huge number without a budget)."""
         if self.memory_budget is None:
             return 2**62
-        return max(1, int(self.memory_budget // self.bytes_per_member(horizon, itemsize)))
+        return max(1, int(self.memory_budget // self.bytes_per_member(horizon, itemsize, mode)))
 
-    def _solve_in_chunks(self, x0, U, chunk, logger, progress, box=None, X0=None
-                         ) -> ILQRResult:
+    def _solve_in_chunks(self, x0, U, chunk, logger, progress, box=None, X0=None,
+                         mode: str = "sequential") -> ILQRResult:
         parts = []
         for lo in range(0, x0.shape[0], chunk):
             idx = torch.arange(lo, min(lo + chunk, x0.shape[0]), device=x0.device)
             dyn, cost = self.dynamics.select(idx), self.cost.like(x0).select(idx)
             parts.append(self._solve_batch(x0[idx], U[idx], dyn, cost, logger, progress,
                                            None if box is None else box.select(idx),
-                                           None if X0 is None else X0[idx]))
-        rows = max(p.cost_history.shape[0] for p in parts)
+                                           None if X0 is None else X0[idx], mode))
+        rows_ = max(p.cost_history.shape[0] for p in parts)
         history = torch.cat([torch.cat([p.cost_history, p.cost_history[-1:].expand(
-            rows - p.cost_history.shape[0], -1)]) for p in parts], dim=1)
+            rows_ - p.cost_history.shape[0], -1)]) for p in parts], dim=1)
         merged = {f.name: torch.cat([getattr(p, f.name) for p in parts])
                   for f in dataclasses.fields(ILQRResult)
-                  if f.name not in ("cost_history", "wall_time")}
-        return ILQRResult(**merged, cost_history=history)
+                  if f.name not in ("cost_history", "wall_time", "mode")}
+        return ILQRResult(**merged, cost_history=history, mode=mode)
 
-    def _solve_batch(self, x0, U, dyn, cost, logger, progress, box=None, X0=None
-                     ) -> ILQRResult:
-        if self.time_parallel is not None:
-            return _tp.solve_batch(self, self.time_parallel, x0, U, dyn, cost, logger, progress,
-                                   box, X0)
-        start = time.perf_counter()
-        Bt = x0.shape[0]
-        X = dyn.rollout(x0, U)
-        J = cost.evaluate(X, U)
-        status = torch.full((Bt,), int(Status.RUNNING), dtype=torch.long, device=x0.device)
-        status[~finite_rows(X, J)] = int(Status.DIVERGED)
-        iters = torch.zeros(Bt, dtype=torch.long, device=x0.device)
-        mu = torch.full((Bt,), self.regularization, dtype=x0.dtype, device=x0.device)
-        nu = torch.full_like(mu, 2.0)  # the proximal schedule's growth factor
-        G = X.new_zeros(Bt, U.shape[1], U.shape[2], 1 + X.shape[2])  # [k | K] per step
-        history = [J.clone()]
-        if logger is not None:
-            logger.on_iteration(0, J, {"active": Bt, "mu": mu})
-        bar = progress_bar(self.max_iter, progress)
-        for it in range(1, self.max_iter + 1):
-            idx = (status == int(Status.RUNNING)).nonzero().squeeze(1)
-            if idx.numel() == 0:
-                break
-            full = idx.numel() == Bt
-            Xa, Ua, Ja, mua, nua = (X, U, J, mu, nu) if full else _rows(idx, X, U, J, mu, nu)
-            dyn_a, cost_a = (dyn, cost) if full else (dyn.select(idx), cost.select(idx))
-            box_a = box if full or box is None else box.select(idx)
-            jac = self._linearize(dyn_a, cost_a, Xa, Ua, box_a)
-            bw = self._backward_pass(jac, Xa, Ua, cost_a, mua, box_a)
-            if self.line_search:
-                Xn, Un, Jn, st, mua, nua = self._line_search(dyn_a, cost_a, Xa, Ua, Ja, bw, mua,
-                                                             nua, jac, box_a)
-            else:
-                Xn, Un, Jn, st = self._full_step(dyn_a, cost_a, Xa, Ua, Ja, bw, jac, box_a)
-            if full:
-                X, U, J, status, mu, nu, G = Xn, Un, Jn, st, mua, nua, bw.G
-            else:
-                X[idx], U[idx], J[idx], status[idx], G[idx] = Xn, Un, Jn, st, bw.G
-                mu[idx], nu[idx] = mua, nua
-            iters[idx] += 1
-            history.append(J.clone())
-            report(logger, bar, it, J, idx.numel(), mu)
-        return finish(X, U, J, G, iters, status, history, start, logger, bar)
+    def _solve_batch(self, x0, U, dyn, cost, logger, progress, box=None, X0=None,
+                     mode: str = "sequential") -> ILQRResult:
+        if mode == "time-parallel":
+            step = _tp.TimeParallelMode(self, self.time_parallel, x0.dtype)
+        else:
+            step = SequentialMode(self)
+        return iterate(step, Members(dyn, cost, box), x0, U, max_iter=self.max_iter,
+                       regularization=self.regularization, logger=logger, progress=progress,
+                       X0=X0)
 
     def forward(self, x0, U0) -> ILQRResult:
         return self.solve(x0, U0)
@@ -402,7 +550,7 @@ class ILQR(nn.Module):
         return _backward(jac, X, U, cost, mu if use_mu else None, box, self.backward)
 
     def _converged(self, J_old: Tensor, J_new: Tensor) -> Tensor:
-        return (J_old - J_new).abs() <= self.tol * J_old.abs()
+        return converged(J_old, J_new, self.tol)
 
     def _full_step(self, dyn, cost, X, U, J, bw, jac, box=None):
         """Algorithm 1: accept the full step; a non-finite rollout stops the member."""
@@ -430,7 +578,7 @@ class ILQR(nn.Module):
                 break
             everyone = trial.numel() == J.shape[0]
             tensors = (X, U, bw.G)
-            Xs, Us, Gs = tensors if everyone else _rows(trial, *tensors)
+            Xs, Us, Gs = tensors if everyone else rows(trial, *tensors)
             dyn_t, cost_t = (dyn, cost) if everyone else (dyn.select(trial), cost.select(trial))
             jac_t = jac if everyone else jac.select(trial)
             box_t = box if everyone or box is None else box.select(trial)
@@ -451,11 +599,8 @@ class ILQR(nn.Module):
         stationary = ~accepted & bw.ok & (-bw.expected_change(1.0) <= self.tol * J.abs())
         status[stationary] = int(Status.CONVERGED)
         raise_mu = ~accepted & ~stationary
-        mu_up = torch.clamp(mu * self.reg_factor, min=self.reg_min)
-        mu_down = mu / self.reg_factor
-        mu_down = torch.where(mu_down < self.reg_min, torch.zeros_like(mu), mu_down)
-        mu = torch.where(raise_mu, mu_up, mu_down)
-        status[raise_mu & (mu > self.reg_max)] = int(Status.LINE_SEARCH_FAILED)
+        mu, failed = levenberg_marquardt(mu, raise_mu, self.line_search_options)
+        status[failed] = int(Status.LINE_SEARCH_FAILED)
         status[~bw.finite] = int(Status.DIVERGED)
         return Xn, Un, Jn, status, mu, nu
 

@@ -60,6 +60,7 @@ class ILQRResult:
     k: Tensor             # (B, N, m)    feed-forward terms of the last backward pass
     status: Tensor        # (B,) int, values of Status
     wall_time: float = 0.0
+    mode: str = "sequential"  # the mode that solved it: "sequential" or "time-parallel"
 
     def ok(self) -> Tensor:
         """(B,) bool: converged by the stopping rule."""

@@ -24,7 +24,6 @@ Shapes: x0 (B, n), X (B, N+1, n), U (B, N, m).
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import torch
@@ -34,8 +33,8 @@ from torch_ilqr._internal.sparse import to_dense
 from torch_ilqr.lq.parallel import LQ_METHODS, solve_lq
 from torch_ilqr.lq.parallel_box import project_candidates, solve_bounded_lq
 from torch_ilqr.lq.riccati import finite_rows, levenberg_marquardt_shift
-from torch_ilqr.solvers.iterations import finish, progress_bar, report
-from torch_ilqr.solvers.result import ILQRResult, Status
+from torch_ilqr.solvers.iterations import Members, converged, levenberg_marquardt, rows
+from torch_ilqr.solvers.result import Status
 
 INITS = ("rollout", "constant")
 
@@ -83,28 +82,12 @@ def bytes_per_member(n: int, m: int, horizon: int, itemsize: int = 8) -> int:
     return itemsize * horizon * (12 * n * n + 4 * n * m + 8 * (n + m))
 
 
-def _rows(idx: Tensor, *tensors: Tensor) -> tuple[Tensor, ...]:
-    return tuple(t.index_select(0, idx) for t in tensors)
-
-
-class _Problem:
-    """Dynamics, cost and control bounds (a ``ControlBounds`` or None) of the active members,
-    evaluated over all steps at once."""
-
-    def __init__(self, dyn, cost, box=None):
-        self.dyn, self.cost, self.box = dyn, cost, box
-
-    def select(self, idx: Tensor) -> _Problem:
-        return _Problem(self.dyn.select(idx), self.cost.select(idx),
-                        None if self.box is None else self.box.select(idx))
-
-    def step_all(self, X: Tensor, U: Tensor) -> Tensor:
-        """F(X_k, U_k) for every k: (B, N, n), started from X_{k+1} for implicit steps."""
-        N = U.shape[1]
-        guess = X[:, 1:] if self.dyn.accepts_guess else None
-        if guess is None:
-            return self.dyn.step(X[:, :N], U)
-        return self.dyn.step(X[:, :N], U, guess)
+def step_all(dyn, X: Tensor, U: Tensor) -> Tensor:
+    """F(X_k, U_k) for every k: (B, N, n), started from X_{k+1} for implicit steps."""
+    N = U.shape[1]
+    if dyn.accepts_guess:
+        return dyn.step(X[:, :N], U, X[:, 1:])
+    return dyn.step(X[:, :N], U)
 
 
 def _defects(F: Tensor, X: Tensor) -> Tensor:
@@ -117,70 +100,43 @@ def _merit_terms(cost, X, U, F):
     return cost.evaluate(X, U), d.sum(-1), d.amax(-1)
 
 
-def solve_batch(ilqr, opts: TimeParallel, x0: Tensor, U: Tensor, dyn, cost, logger, progress,
-                box=None, X0: Tensor | None = None) -> ILQRResult:
-    """The time-parallel iterations for one batch; ``ilqr`` supplies tol, max_iter, line
-    search and regularization settings (see ``torch_ilqr.solvers.ilqr.ILQR``).  ``box``: the
-    members' ``ControlBounds`` (active-set LQ steps, ``torch_ilqr.lq.parallel_box``) or None.
-    ``X0`` (B, N+1, n): the first state trajectory (with X0[:, 0] = x0) instead of opts.init."""
-    start = time.perf_counter()
-    Bt, N, m = U.shape
-    n = x0.shape[-1]
-    prob = _Problem(dyn, cost, box)
-    if X0 is not None:
-        X = X0
-    elif opts.init == "rollout":
-        X = dyn.rollout(x0, U)
-    else:
-        X = x0.unsqueeze(1).expand(Bt, N + 1, n).clone()
-    F = prob.step_all(X, U)
-    J, dsum, dmax = _merit_terms(cost, X, U, F)
-    status = torch.full((Bt,), int(Status.RUNNING), dtype=torch.long, device=x0.device)
-    status[~finite_rows(X, F, J)] = int(Status.DIVERGED)
-    iters = torch.zeros(Bt, dtype=torch.long, device=x0.device)
-    mu = torch.full((Bt,), ilqr.regularization, dtype=x0.dtype, device=x0.device)
-    sigma = torch.zeros(Bt, dtype=x0.dtype, device=x0.device)
-    G = X.new_zeros(Bt, N, m, 1 + n)
-    eps = torch.finfo(x0.dtype).eps
-    dtol = opts.defect_tol if opts.defect_tol is not None else max(1e-10, 100 * eps)
-    history = [J.clone()]
-    if logger is not None:
-        logger.on_iteration(0, J, {"active": Bt, "mu": mu})
-    step = _Iteration(ilqr, dtol, opts.lq_method)
+class TimeParallelMode:
+    """One Gauss–Newton multiple-shooting iteration for the active members, as a mode of
+    ``torch_ilqr.solvers.iterations.iterate``; ``ilqr`` supplies tol, the line search and its
+    regularization (see ``torch_ilqr.solvers.ilqr.ILQR``).  The members' ``box``: their
+    ``ControlBounds`` (active-set LQ steps, ``torch_ilqr.lq.parallel_box``) or None.
+    State: X, U, F = F(X, U) (B, N, n), J, Σ|d| (dsum), max|d| (dmax), mu, σ (sigma), G."""
 
-    bar = progress_bar(ilqr.max_iter, progress)
-    for it in range(1, ilqr.max_iter + 1):
-        idx = (status == int(Status.RUNNING)).nonzero().squeeze(1)
-        if idx.numel() == 0:
-            break
-        full = idx.numel() == Bt
-        state = (X, U, F, J, dsum, dmax, mu, sigma)
-        sub = state if full else _rows(idx, *state)
-        out = step(prob if full else prob.select(idx), *sub)
-        if full:
-            (X, U, F, J, dsum, dmax, mu, sigma), status, G = out[:8], out[8], out[9]
-        else:
-            for whole, part in zip((X, U, F, J, dsum, dmax, mu, sigma, status, G), out,
-                                   strict=True):
-                whole[idx] = part
-        if full:
-            iters += 1
-        else:
-            iters[idx] += 1
-        history.append(J.clone())
-        report(logger, bar, it, J, idx.numel(), mu)
-    return finish(X, U, J, G, iters, status, history, start, logger, bar)
+    name = "time-parallel"
 
-
-class _Iteration:
-    """One Gauss–Newton multiple-shooting iteration for the active members."""
-
-    def __init__(self, ilqr, dtol: float, lq_method: str = "auto"):
+    def __init__(self, ilqr, opts: TimeParallel, dtype: torch.dtype):
         self.s = ilqr
-        self.dtol = dtol
-        self.method = lq_method
+        self.opts = opts
+        eps = torch.finfo(dtype).eps
+        self.dtol = opts.defect_tol if opts.defect_tol is not None else max(1e-10, 100 * eps)
+        self.method = opts.lq_method
 
-    def __call__(self, prob: _Problem, X, U, F, J, dsum, dmax, mu, sigma):
+    def start(self, prob: Members, x0: Tensor, U: Tensor, X0: Tensor | None):
+        """X0 (B, N+1, n) with X0[:, 0] = x0, else the first trajectory of ``opts.init``."""
+        Bt, N, _ = U.shape
+        if X0 is not None:
+            X = X0
+        elif self.opts.init == "rollout":
+            X = prob.dyn.rollout(x0, U)
+        else:
+            X = x0.unsqueeze(1).expand(Bt, N + 1, x0.shape[-1]).clone()
+        F = step_all(prob.dyn, X, U)
+        J, dsum, dmax = _merit_terms(prob.cost, X, U, F)
+        sigma = torch.zeros(Bt, dtype=x0.dtype, device=x0.device)
+        state = {"X": X, "U": U, "F": F, "J": J, "dsum": dsum, "dmax": dmax, "sigma": sigma}
+        return state, finite_rows(X, F, J)
+
+    def step(self, prob: Members, state):
+        names = ("X", "U", "F", "J", "dsum", "dmax", "mu", "sigma")
+        out = self(prob, *(state[k] for k in names))
+        return dict(zip((*names, "G"), (*out[:8], out[9]), strict=True)), out[8]
+
+    def __call__(self, prob: Members, X, U, F, J, dsum, dmax, mu, sigma):
         s, cost = self.s, prob.cost
         Bn, N, m = U.shape
         A, Bu = prob.dyn.step_jacobians(X[:, :N], U, F)
@@ -210,18 +166,13 @@ class _Iteration:
                                                           dmax, A, Bu, lq.G[..., 1:])
         status = torch.full_like(J, int(Status.RUNNING), dtype=torch.long)
         feasible_new = dmn <= self.dtol * (1.0 + Xn.abs().flatten(1).amax(-1))
-        tol_J = s.tol * J.abs()
-        small = (J - Jn).abs() <= tol_J
-        stationary = ~accepted & lq.ok & feasible & (-slope <= tol_J)
+        small = converged(J, Jn, s.tol)
+        stationary = ~accepted & lq.ok & feasible & (-slope <= s.tol * J.abs())
         status = _mark(status, accepted & feasible & feasible_new & small | stationary,
                        Status.CONVERGED)
         if s.line_search:
-            raise_mu = ~accepted & ~stationary
-            mu_up = torch.clamp(mu * s.reg_factor, min=s.reg_min)
-            mu_down = mu / s.reg_factor
-            mu_down = torch.where(mu_down < s.reg_min, torch.zeros_like(mu), mu_down)
-            mu = torch.where(raise_mu, mu_up, mu_down)
-            status = _mark(status, raise_mu & (mu > s.reg_max), Status.LINE_SEARCH_FAILED)
+            mu, failed = levenberg_marquardt(mu, ~accepted & ~stationary, s.line_search_options)
+            status = _mark(status, failed, Status.LINE_SEARCH_FAILED)
             status = _mark(status, ~finite_rows(lq.G), Status.DIVERGED)
         else:
             status = _mark(status, ~lq.ok, Status.NOT_POSITIVE_DEFINITE)
@@ -242,7 +193,7 @@ class _Iteration:
         out = [torch.where(_rows_mask(accepted, c), c, o) for c, o in zip(picked, old,
                                                                           strict=True)]
         if len(alphas) > 1 and retry.numel() > 0:
-            sub = _rows(retry, X, U, dX, dU, phi, slope, sigma, ok, A, Bu, K)
+            sub = rows(retry, X, U, dX, dU, phi, slope, sigma, ok, A, Bu, K)
             p2, acc2 = self._try(prob.select(retry), *sub[:7], alphas[1:], *sub[7:])
             win = retry[acc2]
             for whole, part in zip(out, p2, strict=True):
@@ -253,7 +204,7 @@ class _Iteration:
 
     def _full_step(self, prob, Xc, Uc, phi, slope, sigma, ok):
         """``_try`` for α = 1 alone without bounds: no stacking, no gathers."""
-        Fc = prob.step_all(Xc, Uc)
+        Fc = step_all(prob.dyn, Xc, Uc)
         Jc, dsc, dmc = _merit_terms(prob.cost, Xc, Uc, Fc)
         return (Xc, Uc, Fc, Jc, dsc, dmc), _full_step_accepted(self.s, Jc, dsc, phi, slope,
                                                                sigma, ok)
@@ -275,7 +226,7 @@ class _Iteration:
             Xc, Uc = (c.flatten(0, 1) for c in project_candidates(
                 X, U, dX, dU, a, A, Bu, K, prob.box.lower, prob.box.upper, self.method))
         rep = prob if na == 1 else prob.select(torch.arange(Bn, device=X.device).repeat(na))
-        Fc = rep.step_all(Xc, Uc)
+        Fc = step_all(rep.dyn, Xc, Uc)
         Jc, dsc, dmc = _merit_terms(rep.cost, Xc, Uc, Fc)
         # J + Σ|d| is finite iff J, F and X_1..N are (X_0 = x0 is never moved)
         good = torch.isfinite(Jc + dsc).reshape(na, Bn) & ok.unsqueeze(0)
