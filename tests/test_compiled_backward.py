@@ -197,7 +197,8 @@ def test_whole_solves_agree_with_either_backward_pass(line_search, regularizatio
     _, fom, fcost, z0 = _fd_burgers(30)
     for d, c, start, U in ((dyn, cost, x0, U0), (fom, fcost, z0, torch.zeros(80, 3, dtype=F64))):
         res = {b: ti.ILQR(d, c, tol=1e-10, max_iter=200, line_search=line_search,
-                          regularization=regularization, backward=b).solve(start, U)
+                          regularization=regularization, backward=b,
+                              time_parallel=False).solve(start, U)
                for b in ("torch", "auto")}
         assert torch.equal(res["auto"].iterations, res["torch"].iterations)
         assert res["auto"].statuses() == res["torch"].statuses()

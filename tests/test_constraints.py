@@ -108,14 +108,16 @@ def test_bounded_burgers_rom_matches_scipy_slsqp():
 def test_infinite_and_inactive_bounds_equal_the_unbounded_solver():
     dyn, cost, x0, U0 = _pendulum(N=30, dt=0.03)
     x0 = x0 + torch.tensor([[0.0, 0.0], [0.1, 0.0], [-0.2, 0.3]])
-    base = ti.ILQR(dyn, cost, tol=1e-10, line_search=True).solve(x0, U0.expand(3, -1, -1))
+    base = ti.ILQR(dyn, cost, tol=1e-10, line_search=True, time_parallel=False).solve(
+        x0, U0.expand(3, -1, -1))
     inf = ti.ILQR(dyn, cost, tol=1e-10, line_search=True, u_lower=-math.inf,
-                  u_upper=math.inf)
+                  u_upper=math.inf, time_parallel=False)
     assert inf.bounds is None  # the unbounded code path
     assert torch.equal(inf.solve(x0, U0.expand(3, -1, -1)).U, base.U)
     # a finite bound far away runs the box-QP path and gives the same iterates
     far = ti.ILQR(dyn, cost, tol=1e-10, line_search=True, u_lower=-1e6,
-                  u_upper=torch.full((1,), math.inf)).solve(x0, U0.expand(3, -1, -1))
+                  u_upper=torch.full((1,), math.inf), time_parallel=False).solve(
+        x0, U0.expand(3, -1, -1))
     torch.testing.assert_close(far.U, base.U, rtol=0, atol=1e-10)
     torch.testing.assert_close(far.K, base.K, rtol=0, atol=1e-8)
     assert torch.equal(far.iterations, base.iterations)
@@ -167,6 +169,7 @@ def test_autodiff_cost_of_a_quadratic_equals_quadratic_cost():
     auto = ti.AutodiffCost.from_quadratic(cost)
     for opts in (dict(line_search=True), dict(line_search=False),
                  dict(line_search=True, u_lower=-5.0, u_upper=5.0)):
+        opts = dict(opts, time_parallel=False)  # the sequential mode's two cost paths
         a = ti.ILQR(dyn, cost, tol=1e-10, **opts).solve(x0, U0.expand(2, -1, -1))
         b = ti.ILQR(dyn, auto, tol=1e-10, **opts).solve(x0, U0.expand(2, -1, -1))
         torch.testing.assert_close(b.U, a.U, rtol=0, atol=1e-12)

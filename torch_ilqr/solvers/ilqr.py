@@ -325,7 +325,7 @@ class ILQR(nn.Module):
         if self.auto_mode:
             self.auto_sequential_reason = self._sequential_reason()
             eligible = self.auto_sequential_reason is None
-            self.time_parallel = _tp.TimeParallel() if eligible else None
+            self.time_parallel = _tp.TimeParallel(init="rollout") if eligible else None
         else:
             self.auto_sequential_reason = None
             self.time_parallel = _tp.options(time_parallel)
