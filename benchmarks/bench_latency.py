@@ -16,11 +16,16 @@ cell: one warm-up solve, then the median of ``--repeats`` timed solves (one only
 solve takes longer than ``--long-seconds``).  ``--lq`` prints
 instead the LQ subproblem alone, ``solve_lq`` compiled against scanned, over state sizes;
 ``--backward`` the sequential backward pass alone, compiled (dense and CSC) against torch.
+``--grid`` times the grid behind ``time_parallel="auto"`` (docs/time_parallel.md, "Choosing
+the mode"): sequential against the time-parallel mode auto would run
+(``TimeParallel(init="rollout")``) over problems, state sizes and batch sizes, the two
+interleaved, median of ``--repeats``; mode "auto" runs ``ILQR``'s default.
 Run with OMP_NUM_THREADS=1 on a quiet machine:
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py --lq
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py --backward
+    OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py --grid
     python benchmarks/bench_latency.py --cases pendulum rom5 --device cuda
 """
 
@@ -42,17 +47,24 @@ CASES = ("pendulum", "pendulum_b1024", "rom5", "mpc_rom5", "fom101")
 MODES = {"sequential": {"time_parallel": False},
          "sequential-torch": {"time_parallel": False, "backward": "torch"},
          "time-parallel": {"time_parallel": ti.TimeParallel()},
-         "time-parallel-scan": {"time_parallel": ti.TimeParallel(lq_method="scan")}}
+         "time-parallel-scan": {"time_parallel": ti.TimeParallel(lq_method="scan")},
+         "auto": {"time_parallel": "auto"}}
 BACKWARD_SIZES = ((1, 100, 2, 1), (1, 500, 5, 1), (1, 500, 20, 2), (1, 500, 101, 5),
                   (64, 100, 2, 1), (16, 100, 101, 5))
 LQ_SIZES = ((1, 500, 2, 1), (1, 500, 5, 1), (1, 500, 16, 2), (1, 500, 32, 4), (1, 500, 101, 12),
             (64, 100, 2, 1), (64, 100, 5, 1), (64, 100, 16, 2))
 
 
+GRID = (("pendulum", 1), ("pendulum", 16), ("pendulum", 256), ("pendulum", 1024),
+        ("pendulum+grad", 1), ("rom5", 1), ("rom5", 16), ("rom5", 64), ("rom20", 1),
+        ("rom32", 1), ("rom32", 16))
+GRID_MODES = {"sequential": False, "time-parallel": ti.TimeParallel(init="rollout")}
+
+
 @functools.cache
-def _burgers(horizon: int):
+def _burgers(horizon: int, order: int = 5):
     fom = ti.problems.burgers(n=101, horizon=horizon)
-    return fom, ti.problems.reduce(fom, ti.problems.balance(fom, order=5))
+    return fom, ti.problems.reduce(fom, ti.problems.balance(fom, order=order))
 
 
 def case(name: str, device: str):
@@ -83,7 +95,7 @@ def case(name: str, device: str):
 def measure(name: str, options: dict, repeats: int, long_seconds: float, device: str) -> dict:
     dyn, cost, x0, U0, batch, X0 = case(name, device)
     solver = ti.ILQR(dyn, cost, tol=1e-10, line_search=True, **options)
-    warm = {} if options["time_parallel"] is False or X0 is None else {"X0": X0}
+    warm = {} if solver.time_parallel is None or X0 is None else {"X0": X0}
 
     def run():
         t = time.perf_counter()
@@ -156,6 +168,59 @@ def backward_table(repeats: int) -> None:
                   flush=True)
 
 
+def _grid_problem(name: str, batch: int):
+    """(dynamics, cost, x0 (batch, n), U0 (batch, N, m)) of a grid cell: pendulum N = 100
+    or the Burgers BT ROM of order r (``romR``) with N = 500, backward Euler; members
+    x0 + 0.01 max|x0| N(0, I)."""
+    if name.startswith("pendulum"):
+        p = ti.problems.pendulum()
+    else:
+        _, p = _burgers(500, int(name[3:]))
+    g = torch.Generator().manual_seed(0)
+    x0 = p.x0 + 0.01 * p.x0.abs().max() * torch.randn(batch, p.x0.shape[-1], generator=g)
+    x0 = x0 if batch > 1 else x0[:1]
+    return p.dynamics, p.cost, x0, p.zero_controls().expand(batch, -1, -1)
+
+
+def _timed_solve(solver, x0, U0, grad: bool):
+    """(result, seconds) of one solve; with ``grad`` x0 requires grad and the time includes
+    the gradient of the summed cost."""
+    if grad:
+        x0 = x0.clone().requires_grad_(True)
+    t = time.perf_counter()
+    res = solver.solve(x0, U0)
+    if grad:
+        res.cost.sum().backward()
+    return res, time.perf_counter() - t
+
+
+def grid_table(repeats: int) -> None:
+    """Sequential against auto's time-parallel options on ``GRID``, interleaved per repeat."""
+    print("| problem | n | batch | sequential | time-parallel | seq / tp | iterations (seq, tp) "
+          "| rel. cost gap | statuses | auto picks |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name, batch in GRID:
+        dyn, cost, x0, U0 = _grid_problem(name.split("+")[0], batch)
+        grad = name.endswith("+grad")
+        solvers = {mode: ti.ILQR(dyn, cost, tol=1e-10, line_search=True, time_parallel=tp)
+                   for mode, tp in GRID_MODES.items()}
+        times = {mode: [] for mode in solvers}
+        res = {}
+        for i in range(repeats + 1):  # the first round warms up
+            for mode, solver in solvers.items():
+                res[mode], t = _timed_solve(solver, x0, U0, grad)
+                if i > 0:
+                    times[mode].append(t)
+        seq, tp = (statistics.median(times[k]) for k in solvers)
+        Js, Jt = (res[k].cost.detach() for k in solvers)
+        gap = float(((Jt - Js).abs() / Js.abs()).max())
+        its = "/".join(f"{float(res[k].iterations.double().median()):.0f}" for k in solvers)
+        statuses = ",".join(sorted({s.name.lower() for k in solvers for s in res[k].statuses()}))
+        auto = ti.ILQR(dyn, cost, tol=1e-10, line_search=True).choose_mode(batch, "cpu", grad)
+        print(f"| {name} | {x0.shape[-1]} | {batch} | {_fmt(seq)} | {_fmt(tp)} | "
+              f"{seq / tp:.2g} | {its} | {gap:.1e} | {statuses} | {auto} |", flush=True)
+
+
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
@@ -166,13 +231,17 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--lq", action="store_true", help="the LQ subproblem alone, by size")
     ap.add_argument("--backward", action="store_true",
                     help="the sequential backward pass alone, compiled vs torch, by size")
+    ap.add_argument("--grid", action="store_true",
+                    help="sequential vs time-parallel over the grid behind time_parallel='auto'")
     args = ap.parse_args(argv)
     torch.set_default_dtype(torch.float64)
     load = " ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"{os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} "
           f"intra-op threads, device {args.device}; load average at the start {load}\n")
-    if args.lq or args.backward:
-        (lq_table if args.lq else backward_table)(args.repeats)
+    if args.lq or args.backward or args.grid:
+        table = lq_table if args.lq else backward_table if args.backward else grid_table
+        table(args.repeats)
+        print(f"\nload average at the end {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
         return []
     print("| case | mode | iterations | cost | rel. gap to sequential | status | time per "
           "problem |")

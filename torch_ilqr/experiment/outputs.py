@@ -94,11 +94,6 @@ def cached(cache_dir: str, name: str, key: dict, compute: Callable[[], tuple]) -
 
 
 # the solver's attributes that change its answer or its timings (a cache key holds them all)
-SOLVER_OPTIONS = ("tol", "max_iter", "line_search", "regularization", "alphas", "armijo",
-                  "reg_factor", "reg_min", "reg_max", "time_parallel", "bounds", "backward",
-                  "memory_budget")
-
-
 def solver_options(solver) -> dict:
     """Every answer-changing option of a ``ti.ILQR`` as JSON-ready values (tensors as lists,
     option objects by their repr)."""
@@ -110,7 +105,7 @@ def solver_options(solver) -> dict:
         if value is None or isinstance(value, (bool, int, float, str)):
             return value
         return repr(value)
-    return {name: plain(getattr(solver, name)) for name in SOLVER_OPTIONS}
+    return {name: plain(value) for name, value in solver.options().items()}
 
 
 @functools.cache
