@@ -26,6 +26,8 @@ Run with OMP_NUM_THREADS=1 on a quiet machine:
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py --lq
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py --backward
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python benchmarks/bench_latency.py --grid
+    python benchmarks/bench_latency.py --threads   # torch's threads; alone, then beside a
+                                                   # busy neighbour process
     python benchmarks/bench_latency.py --cases pendulum rom5 --device cuda
 """
 
@@ -221,6 +223,29 @@ def grid_table(repeats: int) -> None:
               f"{seq / tp:.2g} | {its} | {gap:.1e} | {statuses} | {auto} |", flush=True)
 
 
+def threads_table(repeats: int) -> None:
+    """The pendulum (N = 100, batch 1) in both modes with the one-thread switch of small
+    solves on (``ILQR``'s default) and off, interleaved per repeat, at torch's thread count."""
+    from torch_ilqr.solvers import ilqr as ilqr_module
+
+    dyn, cost, x0, U0 = _grid_problem("pendulum", 1)
+    limit = ilqr_module.ONE_THREAD_MAX_WORK
+    print(f"| mode | switch on (1 thread) | switch off ({torch.get_num_threads()} threads) |")
+    print("|---|---|---|")
+    for mode, tp in GRID_MODES.items():
+        solver = ti.ILQR(dyn, cost, tol=1e-10, line_search=True, time_parallel=tp)
+        times = {"on": [], "off": []}
+        for i in range(repeats + 1):
+            for switch in times:
+                ilqr_module.ONE_THREAD_MAX_WORK = limit if switch == "on" else -1
+                _, t = _timed_solve(solver, x0, U0, False)
+                if i > 0:
+                    times[switch].append(t)
+        ilqr_module.ONE_THREAD_MAX_WORK = limit
+        print(f"| {mode} | {_fmt(statistics.median(times['on']))} | "
+              f"{_fmt(statistics.median(times['off']))} |", flush=True)
+
+
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=CASES)
@@ -231,6 +256,8 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--lq", action="store_true", help="the LQ subproblem alone, by size")
     ap.add_argument("--backward", action="store_true",
                     help="the sequential backward pass alone, compiled vs torch, by size")
+    ap.add_argument("--threads", action="store_true",
+                    help="the one-thread switch of small solves on and off (pendulum)")
     ap.add_argument("--grid", action="store_true",
                     help="sequential vs time-parallel over the grid behind time_parallel='auto'")
     args = ap.parse_args(argv)
@@ -238,8 +265,9 @@ def main(argv=None) -> list[dict]:
     load = " ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"{os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} "
           f"intra-op threads, device {args.device}; load average at the start {load}\n")
-    if args.lq or args.backward or args.grid:
-        table = lq_table if args.lq else backward_table if args.backward else grid_table
+    if args.lq or args.backward or args.grid or args.threads:
+        table = (lq_table if args.lq else backward_table if args.backward
+                 else threads_table if args.threads else grid_table)
         table(args.repeats)
         print(f"\nload average at the end {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
         return []

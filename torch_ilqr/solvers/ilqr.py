@@ -43,9 +43,9 @@ MODES = ("sequential", "time-parallel")
 # time_parallel="auto" (docs/time_parallel.md, "Choosing the mode"): the time-parallel mode
 # for a line-searched, unbounded QuadraticCost problem with n <= AUTO_MAX_STATES on a CPU,
 # without grad, at batch <= AUTO_MAX_BATCH (measured: there it reaches the sequential
-# optimum several times faster; at n = 101 and from batch ~1024 the sequential mode is
-# as fast or faster)
-AUTO_MAX_STATES = 32
+# optimum 1.3-4x faster at n = 2 and 5; at n = 101 and at batch 1024 the sequential mode is
+# as fast or faster; n between 5 and 101 is not measured, so the rule stops at 8)
+AUTO_MAX_STATES = 8
 AUTO_MAX_BATCH = 256
 # solves with at most this many B·N·(n+m)² entries run with one intra-op thread
 # (docs/time_parallel.md, "Threads on a shared CPU")
