@@ -14,6 +14,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+# the projected Newton's defaults (shared with the compiled sweep, ``lq.compiled_box``)
+BOX_QP_MAX_ITER, BOX_QP_TOL, BOX_QP_ARMIJO, BOX_QP_MAX_BACKTRACKS = 100, 1e-13, 0.1, 30
+
 
 @dataclass(frozen=True)
 class BoxQPResult:
@@ -48,8 +51,9 @@ def _objective(H: Tensor, g: Tensor, x: Tensor) -> Tensor:
 
 
 def box_qp(H: Tensor, g: Tensor, lower: Tensor, upper: Tensor, x0: Tensor | None = None, *,
-           max_iter: int = 100, tol: float = 1e-13, armijo: float = 0.1,
-           max_backtracks: int = 30) -> BoxQPResult:
+           max_iter: int = BOX_QP_MAX_ITER, tol: float = BOX_QP_TOL,
+           armijo: float = BOX_QP_ARMIJO, max_backtracks: int = BOX_QP_MAX_BACKTRACKS
+           ) -> BoxQPResult:
     """Solve the box QP for every leading index of H (..., m, m), g (..., m).
 
     Each iteration fixes the clamped set (entries on a bound whose gradient, or else whose

@@ -78,3 +78,31 @@ class ControlBounds:
     def deltas(self, U: Tensor) -> tuple[tuple[Tensor, ...], tuple[Tensor, ...]]:
         """Per step, the box of δu = u − U_t: (lower − U).unbind(1), (upper − U).unbind(1)."""
         return (self.lower - U).unbind(1), (self.upper - U).unbind(1)
+
+
+def compiled_box_backward(jac, X: Tensor, U: Tensor, cost, mu: Tensor | None,
+                          box: ControlBounds, method: str):
+    """The bounded backward pass by the compiled sweep (``lq.compiled_box``) where it runs:
+    ``method="auto"``, a QuadraticCost, dense Jacobians, CPU tensors without grad, numba
+    installed.  Returns a ``BackwardPass``, or None (the caller runs the torch sweep)."""
+    from torch_ilqr._internal.sparse import to_dense
+    from torch_ilqr.costs.quadratic import QuadraticCost
+    from torch_ilqr.lq import compiled as compiled_lq
+    from torch_ilqr.lq.compiled_box import box_backward
+    from torch_ilqr.lq.riccati import BackwardPass
+
+    if method != "auto" or not isinstance(cost, QuadraticCost) or jac.sparse is not None:
+        return None
+    Q, Qf = to_dense(cost.Q), to_dense(cost.Qf)
+    if mu is not None and not bool(mu.any()):
+        mu = None
+    inputs = (jac.A, jac.Bu, X, U, Q, cost.R, Qf, box.lower) + (() if mu is None else (mu,))
+    if not compiled_lq.applies(*inputs):
+        return None
+    qx, ru, sN = cost.gradients(X, U)
+    if not compiled_lq.applies(qx, ru, sN):
+        return None
+    lower, upper = box.lower - U, box.upper - U
+    G, d1, d2, pd, finite = box_backward(jac.A, jac.Bu, Q, cost.R, Qf, qx, ru, sN, lower,
+                                         upper, mu)
+    return BackwardPass(G, d1, d2, pd & finite, finite)
