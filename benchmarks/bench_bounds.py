@@ -5,6 +5,13 @@ shared NumPy rollout (``benchmarks.rescore``).  Prints a markdown table.  ``--ti
 adds the time-parallel mode (``ILQR(..., time_parallel=True)``) unbounded and bounded rows.
 
     OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 python -m benchmarks.bench_bounds --batch 1024
+
+``--side-by-side``: instead, bounded vs unbounded sequential solves at batch 1 and
+``--batch``, interleaved in one process (median of ``--repeats``): |u| <= half the peak of
+the unbounded optimum from zero controls (or ``--u-max``), x0 = (π, 0) for every member,
+random initial controls (seeded) clamped into the box, the same U0 for both solves.  The
+bounded solve runs with the compiled box-DDP backward pass (``backward="auto"``) and with
+the batched torch sweep (``backward="torch"``, the bounded path before it was compiled).
 """
 
 from __future__ import annotations
@@ -32,6 +39,53 @@ def torch_ilqr(problem, x0, u_max, bounded: bool, tol: float, time_parallel: boo
     start = time.perf_counter()
     res = solver.solve(x, U0)
     return time.perf_counter() - start, res.U.numpy(), res.iterations.numpy()
+
+
+def side_by_side(problem, batches, u_max, tol: float, repeats: int, seed: int = 0) -> None:
+    """Print the bounded / unbounded table of ``--side-by-side`` (see the module docstring)."""
+    import torch
+
+    import torch_ilqr as ti
+    from benchmarks.solvers.torch_ilqr_solver import build
+
+    dyn, cost = build(problem)
+    N, m = problem.horizon, problem.control_dim
+    x_nominal = torch.as_tensor(problem.initial_states(1)[0])
+    free = ti.ILQR(dyn, cost, tol=tol, line_search=True, max_iter=1000)
+    if u_max is None:
+        u_max = 0.5 * float(free.solve(x_nominal, torch.zeros(N, m)).U.abs().max())
+    solvers = {"unbounded": free}
+    for backward in ("torch", "auto"):
+        solvers[f"bounded ({backward})"] = ti.ILQR(dyn, cost, tol=tol, line_search=True,
+                                                   max_iter=1000, u_lower=-u_max,
+                                                   u_upper=u_max, backward=backward)
+    gen = torch.Generator().manual_seed(seed)
+    print(f"pendulum N={N}, |u| <= {u_max:.6g}, tol={tol:g}, U0 = randn clamped, median of "
+          f"{repeats} interleaved runs")
+    print("| batch | solve | ms | mean iters | max iters | mean J | × unbounded |")
+    print("|---|---|---|---|---|---|---|")
+    for batch in batches:
+        U0 = torch.randn(batch, N, m, generator=gen, dtype=torch.float64).clamp(-u_max, u_max)
+        x0 = x_nominal.expand(batch, -1)
+        for s in solvers.values():  # warm-up (numba compilation, allocator)
+            s.solve(x0[:1], U0[:1])
+        times = {name: [] for name in solvers}
+        results = {}
+        for _ in range(repeats):
+            for name, s in solvers.items():
+                start = time.perf_counter()
+                results[name] = s.solve(x0, U0)
+                times[name].append(time.perf_counter() - start)
+        base = float(np.median(times["unbounded"]))
+        for name, res in results.items():
+            t = float(np.median(times[name]))
+            print(f"| {batch} | {name} | {1e3 * t:.1f} | {res.iterations.double().mean():.2f} "
+                  f"| {int(res.iterations.max())} | {res.cost.mean():.10g} | {t / base:.2f} |")
+        a, b = results["bounded (auto)"], results["bounded (torch)"]
+        gap = float(((a.cost - b.cost).abs() / b.cost.abs()).max())
+        print(f"| {batch} | compiled vs torch sweep: max rel. J gap {gap:.1e}, max abs U gap "
+              f"{float((a.U - b.U).abs().max()):.1e}, same iterations "
+              f"{bool((a.iterations == b.iterations).all())} | | | | | |", flush=True)
 
 
 def crocoddyl_box_fddp(problem, x0, u_max, tol: float):
@@ -80,14 +134,21 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--batch", type=int, default=1024)
     p.add_argument("--peer-batch", type=int, default=16, help="members for the peers")
-    p.add_argument("--u-max", type=float, default=5.0)
+    p.add_argument("--u-max", type=float, default=None,
+                   help="the bound (default 5; with --side-by-side half the free peak)")
     p.add_argument("--tol", type=float, default=1e-10)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--no-peers", action="store_true", help="torch_ilqr rows only")
     p.add_argument("--time-parallel", action="store_true",
                    help="also the time-parallel mode, unbounded and bounded")
+    p.add_argument("--side-by-side", action="store_true",
+                   help="bounded vs unbounded sequential solves at batch 1 and --batch")
     args = p.parse_args(argv)
     problem = problems.pendulum()
+    if args.side_by_side:
+        side_by_side(problem, (1, args.batch), args.u_max, args.tol, args.repeats)
+        return
+    args.u_max = 5.0 if args.u_max is None else args.u_max
     x0 = problem.initial_states(args.batch)
     rows = []
 

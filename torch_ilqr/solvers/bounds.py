@@ -7,6 +7,7 @@ Shapes: lower, upper broadcastable to (B, N, m) (a scalar, (m,), (N, m), (B, 1, 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 from torch import Tensor
@@ -72,8 +73,14 @@ class ControlBounds:
         return ControlBounds(self.lower.index_select(0, idx), self.upper.index_select(0, idx))
 
     def clamp(self, u: Tensor, t: int) -> Tensor:
-        """u (B, m) clamped to step t's box."""
-        return torch.minimum(torch.maximum(u, self.lower[:, t]), self.upper[:, t])
+        """u (B, m) clamped to step t's box (min(max(u, lower_t), upper_t), one call)."""
+        lower, upper = self._steps
+        return torch.clamp(u, lower[t], upper[t])
+
+    @cached_property
+    def _steps(self) -> tuple[tuple[Tensor, ...], tuple[Tensor, ...]]:
+        """lower.unbind(1), upper.unbind(1): the per-step views, made once per bounds."""
+        return self.lower.unbind(1), self.upper.unbind(1)
 
     def deltas(self, U: Tensor) -> tuple[tuple[Tensor, ...], tuple[Tensor, ...]]:
         """Per step, the box of δu = u − U_t: (lower − U).unbind(1), (upper − U).unbind(1)."""
