@@ -1,4 +1,4 @@
-"""Seconds-long smoke test of benchmarks/bench_solvers.py (torch_ilqr only, in-process)."""
+"""Seconds-long smoke tests of the benchmark scripts (torch_ilqr only, in-process)."""
 
 import math
 
@@ -45,3 +45,33 @@ def test_rescore_matches_torch_ilqr_cost(name):
     X = dyn.rollout(torch.from_numpy(x0), torch.from_numpy(U))
     ours = cost.evaluate(X, torch.from_numpy(U)).numpy()
     np.testing.assert_allclose(rescore.rescore(p, x0, U), ours, rtol=1e-12)
+
+
+def test_general_costs_objectives_match_the_library_rollout():
+    """L-BFGS-B's independent objectives (NumPy rollouts, adjoint gradients) against the
+    library's rollout and cost differentiated by autograd, at random controls: J and ∇J to
+    1e-12 relative (both are float64 evaluations of the same sums; measured 4e-16)."""
+    from benchmarks import bench_general_costs as bgc
+
+    torch.set_default_dtype(torch.float64)
+    rng = np.random.default_rng(0)
+    for build in bgc.PROBLEMS:
+        problem = build(N=12)
+        z = 0.5 * rng.standard_normal(problem.horizon * problem.control_dim)
+        J, g = bgc.independent_objective(problem)(z)
+        J_ref, g_ref = bgc.shooting_objective(problem)(z)
+        assert abs(J - J_ref) <= 1e-12 * abs(J_ref), problem.name
+        np.testing.assert_allclose(g, g_ref, rtol=0, atol=1e-12 * np.abs(g_ref).max())
+
+
+def test_general_costs_quick_table(capsys):
+    """bench_general_costs --quick on the barrier problem: both solvers reach the same optimum
+    (relative gap 1e-8: L-BFGS-B's ftol = 1e-15 absolute on J ~ 1e-3, plus margin), and
+    L-BFGS-B's exact J is finite (its iterate stayed inside the barrier)."""
+    from benchmarks import bench_general_costs as bgc
+
+    rows = bgc.main(["--quick", "--problems", "pendulum_barrier"])
+    assert [r["status"] for r in rows] == ["CONVERGED"]
+    for r in rows:
+        assert math.isfinite(r["lbfgsb_J"]) and abs(r["gap"]) < 1e-8, r
+    assert "| pendulum, log-barrier |v| < 4 (N=30) | 24 |" in capsys.readouterr().out
