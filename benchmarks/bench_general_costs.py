@@ -35,7 +35,10 @@ V_MAX = 4.0        # velocity bound of the barrier (the quadratic optimum reache
 BARRIER = 1e-5     # weight of −log(1 − (v / V_MAX)²) per unit time
 ARM_WIDTH = 0.1    # d of the arm's pseudo-Huber terminal cost on the joint angles
 # L-BFGS-B's stopping rules (``solve_scipy``)
-FTOL = 1e-15       # relative decrease per iteration (J < 1 here: absolute), ~5 eps
+# relative decrease per iteration; J < 1 here, so an absolute one: 1e-20 is below rounding of
+# every J here (>= 1e-7), i.e. "no measurable decrease" (1e-15 stopped the pseudo-Huber
+# pendulum 0.4 % above its optimum, which it reaches with this one)
+FTOL = 1e-20
 GTOL = 1e-12       # max entry of the projected gradient
 MAXITER = 100_000
 # L-BFGS-B sees the barrier −log s only for slack s >= SLACK_MIN and its C¹ quadratic extension
