@@ -307,6 +307,18 @@ def solve_scipy(problem: GeneralProblem, method: str = "L-BFGS-B", maxiter: int 
     return shooting_objective(problem)(res.x)[0], int(res.nit), seconds, res
 
 
+def _stop_reason(opt, maxiter: int) -> str:
+    """L-BFGS-B's stopping test in a word: ftol, gtol, maxiter or "line search" (its line
+    search found no decrease: stationary to rounding)."""
+    message = str(opt.message)
+    if opt.nit >= maxiter:
+        return "maxiter"
+    for key, word in (("REDUCTION", "ftol"), ("PROJ", "gtol"), ("ABNORMAL", "line search")):
+        if key in message:
+            return word
+    return message
+
+
 def quick_size(build) -> dict:
     """``--quick``: the pendulum at N = 30, dt = 0.03 (tests/test_general_costs.py's case), the
     arm at N = 20."""
@@ -341,9 +353,7 @@ def main(argv=None) -> list[dict]:
         row = dict(problem=problem.name, ilqr_iterations=int(res.iterations),
                    ilqr_seconds=res.wall_time, ilqr_J=J, status=res.statuses()[0].name,
                    lbfgsb_iterations=nit, lbfgsb_seconds=t_ref, lbfgsb_J=J_ref,
-                   lbfgsb_stop="maxiter" if nit >= maxiter else
-                   ("ftol" if "REDUCTION" in str(opt.message) else
-                    "gtol" if "PROJ" in str(opt.message) else str(opt.message)),
+                   lbfgsb_stop=_stop_reason(opt, maxiter),
                    gap=(J - J_ref) / abs(J_ref))
         rows.append(row)
         print(f"| {row['problem']} | {row['ilqr_iterations']} | {row['ilqr_seconds']:.2f} | "

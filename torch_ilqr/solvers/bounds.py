@@ -1,4 +1,5 @@
-"""Control bounds lower <= u_k <= upper for the solver: checks, per-member selection, clamping.
+"""Control bounds lower <= u_k <= upper for the solver: checks, per-member selection, clamping,
+and the choice of the compiled bounded backward pass (``compiled_box_backward``).
 
 Shapes: lower, upper broadcastable to (B, N, m) (a scalar, (m,), (N, m), (B, 1, m), ...);
 ±inf entries are unbounded.  ``ControlBounds.resolve`` expands them to (B, N, m) for a solve.
@@ -12,7 +13,12 @@ from functools import cached_property
 import torch
 from torch import Tensor
 
+from torch_ilqr._internal.sparse import to_dense
 from torch_ilqr._internal.validation import as_tensor
+from torch_ilqr.costs.quadratic import QuadraticCost
+from torch_ilqr.lq import compiled as compiled_lq
+from torch_ilqr.lq.compiled_box import box_backward
+from torch_ilqr.lq.riccati import BackwardPass
 
 
 def check_bounds(lower, upper) -> tuple[Tensor, Tensor] | None:
@@ -88,16 +94,10 @@ class ControlBounds:
 
 
 def compiled_box_backward(jac, X: Tensor, U: Tensor, cost, mu: Tensor | None,
-                          box: ControlBounds, method: str):
+                          box: ControlBounds, method: str) -> BackwardPass | None:
     """The bounded backward pass by the compiled sweep (``lq.compiled_box``) where it runs:
     ``method="auto"``, a QuadraticCost, dense Jacobians, CPU tensors without grad, numba
     installed.  Returns a ``BackwardPass``, or None (the caller runs the torch sweep)."""
-    from torch_ilqr._internal.sparse import to_dense
-    from torch_ilqr.costs.quadratic import QuadraticCost
-    from torch_ilqr.lq import compiled as compiled_lq
-    from torch_ilqr.lq.compiled_box import box_backward
-    from torch_ilqr.lq.riccati import BackwardPass
-
     if method != "auto" or not isinstance(cost, QuadraticCost) or jac.sparse is not None:
         return None
     Q, Qf = to_dense(cost.Q), to_dense(cost.Qf)
