@@ -75,3 +75,14 @@ def test_general_costs_quick_table(capsys):
     for r in rows:
         assert math.isfinite(r["lbfgsb_J"]) and abs(r["gap"]) < 1e-8, r
     assert "| pendulum, log-barrier |v| < 4 (N=30) | 24 |" in capsys.readouterr().out
+
+
+def test_bench_bounds_side_by_side(capsys):
+    """bench_bounds --side-by-side at batches 1 and 4: the bounded solve by the compiled and by
+    the torch sweep give the same iterations (and, by the table, J and U to rounding)."""
+    from benchmarks import bench_bounds
+
+    bench_bounds.main(["--side-by-side", "--batch", "4", "--repeats", "1"])
+    out = capsys.readouterr().out
+    assert out.count("same iterations True") == 2
+    assert "| 4 | bounded (auto) |" in out and "| 1 | unbounded |" in out
