@@ -1,6 +1,7 @@
-"""The compiled box-DDP backward pass (``lq.compiled_box``) against the batched torch sweep
-(``riccati._backward(..., "torch")``, independent code: box_qp + free_solve + augmented
-products) on random LTV problems, and bounded solves with either backward pass."""
+"""The compiled box-DDP backward pass (``lq.compiled_box`` through
+``ControlBounds.compiled_backward``) against the batched torch sweep (``riccati._backward(...,
+"torch")``, independent code: box_qp + free_solve + augmented products) on random LTV
+problems, and bounded solves with either backward pass."""
 
 import math
 
@@ -10,7 +11,7 @@ import torch
 import torch_ilqr as ti
 from torch_ilqr.lq import compiled as compiled_lq
 from torch_ilqr.lq.riccati import Jacobians, _backward
-from torch_ilqr.solvers.bounds import ControlBounds, compiled_box_backward
+from torch_ilqr.solvers.bounds import ControlBounds
 
 pytestmark = pytest.mark.skipif(not compiled_lq.available(), reason="numba not installed")
 
@@ -45,7 +46,7 @@ def test_compiled_box_backward_matches_the_torch_sweep(m, shifted):
     matrices: 1e-9 relative to the largest entry (measured ~1e-14)."""
     jac, X, U, cost, box, mu = _random_problem(m, seed=10 + m)
     mu = mu if shifted else None
-    fast = compiled_box_backward(jac, X, U, cost, mu, box, "auto")
+    fast = box.compiled_backward(jac, X, U, cost, mu, "auto")
     ref = _backward(jac, X, U, cost, mu, box, "torch")
     assert fast is not None
     assert bool((fast.ok == ref.ok).all()) and bool(ref.ok.all())
@@ -66,7 +67,7 @@ def test_compiled_box_backward_flags_an_indefinite_block():
     jac, X, U, cost, box, mu = _random_problem(2, seed=3)
     mu = torch.zeros_like(mu)
     mu[1] = -1.5
-    fast = compiled_box_backward(jac, X, U, cost, mu, box, "auto")
+    fast = box.compiled_backward(jac, X, U, cost, mu, "auto")
     ref = _backward(jac, X, U, cost, mu, box, "torch")
     expected = torch.ones_like(ref.ok)
     expected[1] = False
@@ -78,9 +79,9 @@ def test_compiled_box_backward_flags_an_indefinite_block():
 
 def test_compiled_box_backward_declines_what_it_does_not_cover():
     jac, X, U, cost, box, _ = _random_problem(1, seed=4)
-    assert compiled_box_backward(jac, X, U, cost, None, box, "torch") is None
+    assert box.compiled_backward(jac, X, U, cost, None, "torch") is None
     auto = ti.AutodiffCost.from_quadratic(cost)
-    assert compiled_box_backward(jac, X, U, auto, None, box, "auto") is None
+    assert box.compiled_backward(jac, X, U, auto, None, "auto") is None
 
 
 @pytest.mark.parametrize("m_problem", ["pendulum", "arm"])

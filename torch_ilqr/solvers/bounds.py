@@ -1,5 +1,5 @@
 """Control bounds lower <= u_k <= upper for the solver: checks, per-member selection, clamping,
-and the choice of the compiled bounded backward pass (``compiled_box_backward``).
+and the choice of the compiled bounded backward pass (``ControlBounds.compiled_backward``).
 
 Shapes: lower, upper broadcastable to (B, N, m) (a scalar, (m,), (N, m), (B, 1, m), ...);
 ±inf entries are unbounded.  ``ControlBounds.resolve`` expands them to (B, N, m) for a solve.
@@ -92,24 +92,23 @@ class ControlBounds:
         """Per step, the box of δu = u − U_t: (lower − U).unbind(1), (upper − U).unbind(1)."""
         return (self.lower - U).unbind(1), (self.upper - U).unbind(1)
 
-
-def compiled_box_backward(jac, X: Tensor, U: Tensor, cost, mu: Tensor | None,
-                          box: ControlBounds, method: str) -> BackwardPass | None:
-    """The bounded backward pass by the compiled sweep (``lq.compiled_box``) where it runs:
-    ``method="auto"``, a QuadraticCost, dense Jacobians, CPU tensors without grad, numba
-    installed.  Returns a ``BackwardPass``, or None (the caller runs the torch sweep)."""
-    if method != "auto" or not isinstance(cost, QuadraticCost) or jac.sparse is not None:
-        return None
-    Q, Qf = to_dense(cost.Q), to_dense(cost.Qf)
-    if mu is not None and not bool(mu.any()):
-        mu = None
-    inputs = (jac.A, jac.Bu, X, U, Q, cost.R, Qf, box.lower) + (() if mu is None else (mu,))
-    if not compiled_lq.applies(*inputs):
-        return None
-    qx, ru, sN = cost.gradients(X, U)
-    if not compiled_lq.applies(qx, ru, sN):
-        return None
-    lower, upper = box.lower - U, box.upper - U
-    G, d1, d2, pd, finite = box_backward(jac.A, jac.Bu, Q, cost.R, Qf, qx, ru, sN, lower,
-                                         upper, mu)
-    return BackwardPass(G, d1, d2, pd & finite, finite)
+    def compiled_backward(self, jac, X: Tensor, U: Tensor, cost, mu: Tensor | None,
+                          method: str) -> BackwardPass | None:
+        """The bounded backward pass by the compiled sweep (``lq.compiled_box``) where it
+        runs: ``method="auto"``, a QuadraticCost, dense Jacobians, CPU tensors without grad,
+        numba installed.  Returns a ``BackwardPass``, or None (the caller runs the torch
+        sweep)."""
+        if method != "auto" or not isinstance(cost, QuadraticCost) or jac.sparse is not None:
+            return None
+        Q, Qf = to_dense(cost.Q), to_dense(cost.Qf)
+        if mu is not None and not bool(mu.any()):
+            mu = None
+        inputs = (jac.A, jac.Bu, X, U, Q, cost.R, Qf, self.lower) + (() if mu is None else (mu,))
+        if not compiled_lq.applies(*inputs):
+            return None
+        qx, ru, sN = cost.gradients(X, U)
+        if not compiled_lq.applies(qx, ru, sN):
+            return None
+        G, d1, d2, pd, finite = box_backward(jac.A, jac.Bu, Q, cost.R, Qf, qx, ru, sN,
+                                             self.lower - U, self.upper - U, mu)
+        return BackwardPass(G, d1, d2, pd & finite, finite)

@@ -32,7 +32,7 @@ from torch_ilqr.lq.riccati import (
 )
 from torch_ilqr.solvers import implicit as implicit
 from torch_ilqr.solvers import time_parallel as _tp
-from torch_ilqr.solvers.bounds import ControlBounds, check_bounds, compiled_box_backward
+from torch_ilqr.solvers.bounds import ControlBounds, check_bounds
 from torch_ilqr.solvers.iterations import finish, progress_bar, report
 from torch_ilqr.solvers.result import ILQRResult, Status
 
@@ -400,8 +400,7 @@ class ILQR(nn.Module):
             return _backward(jac, X, U, model, None, box, "torch")
         use_mu = self.line_search or self.regularization > 0
         if box is not None:  # box-DDP: the compiled bounded sweep where it runs
-            fast = compiled_box_backward(jac, X, U, cost, mu if use_mu else None, box,
-                                         self.backward)
+            fast = box.compiled_backward(jac, X, U, cost, mu if use_mu else None, self.backward)
             if fast is not None:
                 return fast
         return _backward(jac, X, U, cost, mu if use_mu else None, box, self.backward)
