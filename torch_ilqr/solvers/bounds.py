@@ -1,4 +1,5 @@
-"""Control bounds lower <= u_k <= upper for the solver: checks, per-member selection, clamping.
+"""Control bounds lower <= u_k <= upper for the solver: checks, per-member selection, clamping,
+and the choice of the compiled bounded backward pass (``ControlBounds.compiled_backward``).
 
 Shapes: lower, upper broadcastable to (B, N, m) (a scalar, (m,), (N, m), (B, 1, m), ...);
 ±inf entries are unbounded.  ``ControlBounds.resolve`` expands them to (B, N, m) for a solve.
@@ -7,11 +8,17 @@ Shapes: lower, upper broadcastable to (B, N, m) (a scalar, (m,), (N, m), (B, 1, 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import torch
 from torch import Tensor
 
+from torch_ilqr._internal.sparse import to_dense
 from torch_ilqr._internal.validation import as_tensor
+from torch_ilqr.costs.quadratic import QuadraticCost
+from torch_ilqr.lq import compiled as compiled_lq
+from torch_ilqr.lq.compiled_box import box_backward
+from torch_ilqr.lq.riccati import BackwardPass
 
 
 def check_bounds(lower, upper) -> tuple[Tensor, Tensor] | None:
@@ -72,9 +79,36 @@ class ControlBounds:
         return ControlBounds(self.lower.index_select(0, idx), self.upper.index_select(0, idx))
 
     def clamp(self, u: Tensor, t: int) -> Tensor:
-        """u (B, m) clamped to step t's box."""
-        return torch.minimum(torch.maximum(u, self.lower[:, t]), self.upper[:, t])
+        """u (B, m) clamped to step t's box (min(max(u, lower_t), upper_t), one call)."""
+        lower, upper = self._steps
+        return torch.clamp(u, lower[t], upper[t])
+
+    @cached_property
+    def _steps(self) -> tuple[tuple[Tensor, ...], tuple[Tensor, ...]]:
+        """lower.unbind(1), upper.unbind(1): the per-step views, made once per bounds."""
+        return self.lower.unbind(1), self.upper.unbind(1)
 
     def deltas(self, U: Tensor) -> tuple[tuple[Tensor, ...], tuple[Tensor, ...]]:
         """Per step, the box of δu = u − U_t: (lower − U).unbind(1), (upper − U).unbind(1)."""
         return (self.lower - U).unbind(1), (self.upper - U).unbind(1)
+
+    def compiled_backward(self, jac, X: Tensor, U: Tensor, cost, mu: Tensor | None,
+                          method: str) -> BackwardPass | None:
+        """The bounded backward pass by the compiled sweep (``lq.compiled_box``) where it
+        runs: ``method="auto"``, a QuadraticCost, dense Jacobians, CPU tensors without grad,
+        numba installed.  Returns a ``BackwardPass``, or None (the caller runs the torch
+        sweep)."""
+        if method != "auto" or not isinstance(cost, QuadraticCost) or jac.sparse is not None:
+            return None
+        Q, Qf = to_dense(cost.Q), to_dense(cost.Qf)
+        if mu is not None and not bool(mu.any()):
+            mu = None
+        inputs = (jac.A, jac.Bu, X, U, Q, cost.R, Qf, self.lower) + (() if mu is None else (mu,))
+        if not compiled_lq.applies(*inputs):
+            return None
+        qx, ru, sN = cost.gradients(X, U)
+        if not compiled_lq.applies(qx, ru, sN):
+            return None
+        G, d1, d2, pd, finite = box_backward(jac.A, jac.Bu, Q, cost.R, Qf, qx, ru, sN,
+                                             self.lower - U, self.upper - U, mu)
+        return BackwardPass(G, d1, d2, pd & finite, finite)

@@ -547,6 +547,10 @@ class ILQR(nn.Module):
             model = _ProximalModel(cost, mu)
             return _backward(jac, X, U, model, None, box, "torch")
         use_mu = self.line_search or self.regularization > 0
+        if box is not None:  # box-DDP: the compiled bounded sweep where it runs
+            fast = box.compiled_backward(jac, X, U, cost, mu if use_mu else None, self.backward)
+            if fast is not None:
+                return fast
         return _backward(jac, X, U, cost, mu if use_mu else None, box, self.backward)
 
     def _converged(self, J_old: Tensor, J_new: Tensor) -> Tensor:
