@@ -1,24 +1,31 @@
 """Backward-Euler steps of a general sparse quadratic descriptor model (``SparseQuadraticSystem``)
-E ẋ = A x + H (x ⊗ x) + B u: the Newton iteration and the step's Jacobians.
+E ẋ = A x + H (x ⊗ x) + B u: the Newton-type iterations and the step's Jacobians.
 
 One step solves R(y) = (E − dt A) y − dt q(y) − (E x + dt B u) = 0, q(y) = H (y ⊗ y), with
-Newton matrices M(y) = E − dt (A + J_q(y)) factored by SciPy's SuperLU.  The fill-reducing
-column order is computed once per pattern (by the first factorization: MMD on Aᵀ + A for a
-structurally symmetric pattern, as finite elements give, else COLAMD) and reused with
-``permc_spec="NATURAL"`` by every later factorization (20 % faster at n = 10⁵, same fill).
-Two modes (``MODES``):
+Newton matrices M(y) = E − dt (A + J_q(y)), all on one fixed sparsity pattern
+(``NewtonPattern``).  Direct solver (``BACKENDS``): SciPy's SuperLU, with the fill-reducing
+column order of the first factorization reused by every later one, or, where the optional
+``pypardiso`` is installed (``pip install 'torch-ilqr[pardiso]'``), MKL Pardiso with its
+symbolic analysis done once per member and numeric refactorization only.  Modes (``MODES``):
+  "newton": one factorization of M(y) per iteration and member (quadratic convergence);
   "simplified": one LU of M₀ = E − dt A per dt, reused by every step and member (chord
-      iteration, linear convergence at rate ~‖M₀⁻¹ dt J_q‖); a member whose increments stop
-      contracting restarts with full Newton;
-  "newton": one LU of M(y) per iteration and member (quadratic convergence).
-DEFAULT_MODE is "newton", the faster on the 2-D Burgers benchmark (benchmarks/
-bench_sparse_models.py, 100 steps, dt = 0.01, ν = 0.01, loaded 2-core machine): n = 10⁴ took
-20 s with 290 Newton iterations against 32 s and 2994 chord iterations (195 fallbacks to Newton)
-simplified; at n = 961, 3.7 s against 8.5 s.  The chord rate is poor when convection dominates.
+      iteration at rate ~‖M₀⁻¹ dt J_q‖, poor when convection dominates); a member whose
+      increments stop contracting restarts with full Newton;
+  "chord": the LU of M(x_k) at a step's start state, reused over the following steps and
+      refreshed by Hairer & Wanner's rule (§IV.8): after a step whose contraction rate θ
+      exceeded THETA_REFRESH, or at once when a step does not converge (then the step is
+      retried with M(x_k), and finally with full Newton); the first iteration of a step may
+      already stop on the previous step's rate, η = max(θ/(1 − θ), eps)^0.8 (RADAU5's rule);
+  "newton_krylov": Newton with GMRES on the exact M(y), preconditioned by the chord factor.
+Every mode tests convergence on the exact residual's increments, so all converge to the same
+solution within the Newton tolerance.  DEFAULT_MODE (``default_mode``) is "chord" (measured in
+docs/pde2d.md, "Scale"): at n = 10⁵ it factors a few times per hundred steps where "newton"
+factors twice per step.
 """
 
 from __future__ import annotations
 
+import importlib.util
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -33,11 +40,27 @@ from torch_ilqr.systems.sparse_quadratic import _check_dense_size, _row_sums, fa
 if TYPE_CHECKING:
     from torch_ilqr.systems.sparse_quadratic import SparseQuadraticSystem
 
-MODES = ("simplified", "newton")
-DEFAULT_MODE = "newton"
+MODES = ("simplified", "newton", "chord", "newton_krylov")
+DEFAULT_MODE = "chord"
+BACKENDS = ("superlu", "pardiso")
+# refresh the chord factor after a step contracting slower than this: RADAU5's value for
+# expensive Jacobians (its default 0.001 is for cheap ones); one refactorization at n = 10⁵
+# costs as much as ~35 SuperLU solves (or ~6 Pardiso solves)
+THETA_REFRESH = 0.1
+KRYLOV_RTOL = 1e-6  # GMRES's relative residual per Newton iteration ("newton_krylov")
+KRYLOV_RESTART = 20
 
 # polynomial extrapolation from x_k, x_{k-1}, ..., x_{k-d} to x_{k+1}, by degree d
 _EXTRAPOLATION = {1: (2.0, -1.0), 2: (3.0, -3.0, 1.0), 3: (4.0, -6.0, 4.0, -1.0)}
+
+
+def pardiso_available() -> bool:
+    """True when the optional ``pypardiso`` (MKL Pardiso) is importable."""
+    return importlib.util.find_spec("pypardiso") is not None
+
+
+def default_backend() -> str:
+    return "pardiso" if pardiso_available() else "superlu"
 
 
 def _columns(t: Tensor) -> np.ndarray:
@@ -75,8 +98,9 @@ class PatternFactorizer:
     def __init__(self, name: str):
         self.name, self.order, self.factorizations = name, None, 0
 
-    def __call__(self, M) -> PatternFactor:
-        """The factor of a sparse (n, n) M; ValueError naming M when it is singular."""
+    def __call__(self, M, slot: int = 0) -> PatternFactor:
+        """The factor of a sparse (n, n) M; ValueError naming M when it is singular.  ``slot``
+        (the member a factor belongs to) only matters to ``PardisoFactorizer``."""
         M = scipy.sparse.csc_matrix(M)
         self.factorizations += 1
         first = self.order is None
@@ -92,27 +116,126 @@ class PatternFactorizer:
         return PatternFactor(lu, self.order)
 
 
+class PardisoFactor:
+    """The current numeric factor held by one Pardiso handle; refuses to solve once the handle
+    has been refactored (``PardisoFactorizer``)."""
+
+    def __init__(self, handle, M: scipy.sparse.csr_matrix, generation: int):
+        self.handle, self.M, self.generation = handle, M, generation
+
+    def solve(self, b: np.ndarray, trans: str = "N") -> np.ndarray:
+        """M⁻¹ b or, with trans="T", M⁻ᵀ b, for b (n,) or (n, k)."""
+        if self.handle.generation != self.generation:
+            raise RuntimeError("this Pardiso factor was overwritten by a later factorization")
+        solver = self.handle.solver
+        solver.set_iparm(12, 2 if trans == "T" else 0)  # CSR input: 0 solves M, 2 Mᵀ
+        solver.set_phase(33)
+        return solver._call_pardiso(self.M, np.asfortranarray(b, dtype=np.float64))
+
+
+class _PardisoHandle:
+    def __init__(self, solver):
+        self.solver, self.generation, self.analysed = solver, 0, False
+
+
+class PardisoFactorizer:
+    """MKL Pardiso factorizations (optional ``pypardiso``) of matrices on one fixed CSR
+    pattern: one handle per ``slot`` (member), analysed (ordering, symbolic factorization)
+    once, then numeric refactorization only; a slot holds one factor at a time."""
+
+    def __init__(self, name: str):
+        self.name, self.factorizations, self.handles = name, 0, {}
+
+    def __call__(self, M, slot: int = 0) -> PardisoFactor:
+        import pypardiso
+
+        M = scipy.sparse.csr_matrix(M)
+        handle = self.handles.get(slot)
+        if handle is None:
+            solver = pypardiso.PyPardisoSolver(mtype=11)  # real non-symmetric
+            handle = self.handles[slot] = _PardisoHandle(solver)
+        phases = (22,) if handle.analysed else (11, 22)
+        try:
+            for phase in phases:
+                handle.solver.set_phase(phase)
+                handle.solver._call_pardiso(M, np.zeros(M.shape[0]))
+        except pypardiso.pardiso_wrapper.PyPardisoError as exc:
+            handle.analysed = False
+            raise ValueError(f"{self.name} could not be factored (Pardiso: {exc})") from exc
+        handle.analysed = True
+        handle.generation += 1
+        self.factorizations += 1
+        return PardisoFactor(handle, M, handle.generation)
+
+
+def make_factorizer(backend: str, name: str):
+    """A SuperLU (``PatternFactorizer``) or Pardiso (``PardisoFactorizer``) factorizer."""
+    if backend == "superlu":
+        return PatternFactorizer(name)
+    if backend == "pardiso":
+        if not pardiso_available():
+            raise ImportError("backend='pardiso' needs the optional pypardiso: "
+                              "pip install 'torch-ilqr[pardiso]'")
+        return PardisoFactorizer(name)
+    raise ValueError(f"backend must be 'auto' or one of {BACKENDS}, got {backend!r}")
+
+
+class NewtonPattern:
+    """M(y) = M₀ − 2 dt K(y) = E − dt (A + J_q(y)) on the fixed CSR pattern of M₀ ∪ P (no entry
+    dropped when values cancel, as a reused symbolic factorization needs)."""
+
+    def __init__(self, M0, kron, dt: float):
+        M0 = scipy.sparse.csr_matrix(M0)
+        M0.sum_duplicates()
+        ones = scipy.sparse.csr_matrix((np.ones(kron.size), kron.indices, kron.indptr),
+                                       M0.shape)
+        union = (abs(M0) + ones).tocsr()
+        union.sum_duplicates()
+        union.sort_indices()
+        self.indptr, self.indices, self.shape = union.indptr, union.indices, M0.shape
+        self.kron, self.dt = kron, float(dt)
+        keys = np.repeat(np.arange(M0.shape[0]), np.diff(self.indptr)).astype(np.int64) \
+            * M0.shape[1] + self.indices
+        m0_rows = np.repeat(np.arange(M0.shape[0]), np.diff(M0.indptr)).astype(np.int64)
+        self.m0_data = np.zeros(self.indices.size)
+        self.m0_data[np.searchsorted(keys, m0_rows * M0.shape[1] + M0.indices)] = M0.data
+        p_keys = kron.rows.astype(np.int64) * M0.shape[1] + kron.indices
+        self.p_positions = np.searchsorted(keys, p_keys)
+
+    def matrix(self, K_values: np.ndarray) -> scipy.sparse.csr_matrix:
+        """M(y) (CSR) from K(y)'s values (|P|,)."""
+        data = self.m0_data.copy()
+        data[self.p_positions] -= (2.0 * self.dt) * K_values
+        return scipy.sparse.csr_matrix((data, self.indices, self.indptr), self.shape)
+
+
 def newton_matrix(M0, kron, dt: float, K_values: np.ndarray) -> scipy.sparse.csc_matrix:
     """M(y) = M₀ − 2 dt K(y) = E − dt (A + J_q(y)) (CSC) from K(y)'s values (|P|,)."""
     return (M0 - (2.0 * dt) * kron.matrix(K_values)).tocsc()
 
 
 class SparseBackwardEulerNewton:
-    """Newton's method for backward-Euler steps of a ``SparseQuadraticSystem`` (module
+    """Newton-type iterations for backward-Euler steps of a ``SparseQuadraticSystem`` (module
     docstring), batched over members; built by ``system.backward_euler_newton(dt, batch)``.
 
-    Holds M₀ = E − dt A (CSC) and its LU (``simplified``), the column order of the Newton
-    matrices, and the rounding floor's constants.  ``factorizations`` and ``solves`` count work.
+    Holds M₀ = E − dt A (CSC) and its LU (``simplified``, and the rounding floor), the Newton
+    matrices' pattern and factorizer (``backend``: "auto" = Pardiso where installed, else
+    SuperLU), and the chord factors per member.  ``factorizations`` and ``solves`` (right-hand
+    sides through a factor, GMRES's preconditioner applications included) count work.
     """
 
-    def __init__(self, system: SparseQuadraticSystem, dt: float, mode: str = "auto"):
+    def __init__(self, system: SparseQuadraticSystem, dt: float, mode: str = "auto",
+                 backend: str = "auto"):
         mode = DEFAULT_MODE if mode == "auto" else mode
         if mode not in MODES:
             raise ValueError(f"mode must be 'auto' or one of {MODES}, got {mode!r}")
+        backend = default_backend() if backend == "auto" else backend
         self.system, self.dt, self.mode = system, float(dt), mode
         self.E = system.E.tocsc()
         self.M0 = (self.E - self.dt * system.A_sparse).tocsc()
-        self.factor = PatternFactorizer("the Newton matrix E - dt (A + J_H)")
+        self.pattern = NewtonPattern(self.M0, system.kron, self.dt)
+        self.factor = make_factorizer(backend, "the Newton matrix E - dt (A + J_H)")
+        self.backend = backend
         self._lu0 = None
         self._inv_norm = None
         self.Bd = to_numpy(system.B.detach()).astype(np.float64)
@@ -120,6 +243,8 @@ class SparseBackwardEulerNewton:
                       self.dt * scipy.sparse.linalg.norm(system.A_sparse, np.inf),
                       self.dt * float(system.kron.abs_row_sum.max(initial=0.0)))
         self.solves = 0
+        self._chord: list = []  # per member: its chord factor, or None (factor at next step)
+        self._eta = np.zeros(0)  # per member: θ/(1 − θ) of its factor's last measured rate
 
     @property
     def factorizations(self) -> int:
@@ -159,24 +284,57 @@ class SparseBackwardEulerNewton:
         _row_sums(K * Y[kron.indices], kron.indptr, q)
         return np.asarray(self.M0 @ Y) - self.dt * q - C0, K
 
-    def _increments(self, R: np.ndarray, K: np.ndarray, simplified: bool) -> np.ndarray:
+    # -- increments, one function per mode: (R (n, k), K (|P|, k), members (k,)) -> δ ------
+    def _simplified_increments(self, R, K, members):
         self.solves += R.shape[1]
-        if simplified:
-            return self.lu0().solve(R)
+        return self.lu0().solve(R)
+
+    def _newton_increments(self, R, K, members):
+        self.solves += R.shape[1]
         D = np.empty_like(R)
-        for b in range(R.shape[1]):
-            M = newton_matrix(self.M0, self.system.kron, self.dt, K[:, b])
-            D[:, b] = self.factor(M).solve(R[:, b])
+        for c, b in enumerate(members):
+            D[:, c] = self.factor(self.pattern.matrix(K[:, c]), slot=int(b)).solve(R[:, c])
         return D
 
-    def _iterate(self, Y, C0, tol, max_iter: int, simplified: bool):
-        """Iterate the members (columns of Y, in place) until their increments are small:
-        max|δ| <= tol or θ/(1 − θ) max|δ| <= tol, θ = max|δ| / max|δ_prev| < 1 (the remaining
-        error's estimate, Hairer & Wanner §IV.8).  A non-finite member stops; in the
-        simplified mode so does one with θ >= 1.  Returns (converged (b,), iterations)."""
+    def _chord_increments(self, R, K, members):
+        self.solves += R.shape[1]
+        D = np.empty_like(R)
+        for c, b in enumerate(members):
+            D[:, c] = self._chord[b].solve(R[:, c])
+        return D
+
+    def _krylov_increments(self, R, K, members):
+        """GMRES on M(y) δ = R to KRYLOV_RTOL, preconditioned by the member's chord factor;
+        a member whose GMRES fails gets a NaN increment (and stops)."""
+        n = R.shape[0]
+        D = np.empty_like(R)
+        for c, b in enumerate(members):
+            lu = self._chord[b]
+
+            def precondition(v, lu=lu):
+                self.solves += 1
+                return lu.solve(np.asarray(v, float).ravel())
+
+            Minv = scipy.sparse.linalg.LinearOperator((n, n), matvec=precondition,
+                                                      dtype=np.float64)
+            d, info = scipy.sparse.linalg.gmres(
+                self.pattern.matrix(K[:, c]), R[:, c], M=Minv, rtol=KRYLOV_RTOL, atol=0.0,
+                restart=KRYLOV_RESTART, maxiter=5)
+            D[:, c] = d if info == 0 else np.nan
+        return D
+
+    def _iterate(self, Y, C0, tol, max_iter: int, increments, members, stop_on_stall: bool,
+                 eta0: np.ndarray | None = None):
+        """Iterate the members (columns of Y, in place; ``members`` their indices in the batch)
+        until their increments are small: max|δ| <= tol or θ/(1 − θ) max|δ| <= tol,
+        θ = max|δ| / max|δ_prev| < 1 (the remaining error's estimate, Hairer & Wanner §IV.8);
+        in the first iteration η max|δ| <= tol with η = eta0 (a rate carried over from the
+        previous step) where given.  A non-finite member stops; with ``stop_on_stall`` so does
+        one with θ >= 1.  Returns (converged (k,), iterations, last θ (k,), NaN if none)."""
         b = Y.shape[1]
         active, done = np.ones(b, bool), np.zeros(b, bool)
         prev = np.full(b, np.inf)
+        last_theta = np.full(b, np.nan)
         its = 0
         for _ in range(max_iter):
             idx = np.flatnonzero(active)
@@ -184,20 +342,65 @@ class SparseBackwardEulerNewton:
                 break
             its += 1
             R, K = self.residual(Y[:, idx], C0[:, idx])
-            D = self._increments(R, K, simplified)
+            D = increments(R, K, members[idx])
             Y[:, idx] -= D
             dmax = np.abs(D).max(axis=0)
+            first = ~np.isfinite(prev[idx])
             with np.errstate(invalid="ignore", divide="ignore"):
-                theta = np.where(np.isfinite(prev[idx]), dmax / prev[idx], np.inf)
+                theta = np.where(first, np.nan, dmax / prev[idx])
                 estimate = np.where(theta < 1, theta / (1 - theta) * dmax, np.inf)
+                if eta0 is not None:
+                    estimate = np.where(first, eta0[idx] * dmax, estimate)
+            last_theta[idx[~first]] = theta[~first]
             finite = np.isfinite(dmax) & np.isfinite(Y[:, idx]).all(axis=0)
             conv = finite & ((dmax <= tol[idx]) | (estimate <= tol[idx]))
-            stalled = np.isfinite(prev[idx]) & (theta >= 1) if simplified else False
+            stalled = ~first & (theta >= 1) if stop_on_stall else False
             stop = conv | ~finite | stalled
             done[idx[conv]] = True
             active[idx[stop]] = False
             prev[idx] = dmax
-        return done, its
+        return done, its, last_theta
+
+    # -- chord bookkeeping -----------------------------------------------------------------
+    def _refresh_chord(self, X: np.ndarray, members: np.ndarray) -> None:
+        """Factor M(x) at the step's start states X[:, members] for those members."""
+        if members.size == 0:
+            return
+        K = self.system.kron.values(X[:, members])
+        for c, b in enumerate(members):
+            self._chord[b] = None  # a Pardiso slot is overwritten: drop the old factor first
+            self._chord[b] = self.factor(self.pattern.matrix(K[:, c]), slot=int(b))
+        self._eta[members] = np.inf
+
+    def _solve_chord(self, X, Y0, C0, tol, max_iter: int, krylov: bool):
+        """The "chord" / "newton_krylov" iteration on all members (module docstring):
+        returns (Y, converged (b,), iterations)."""
+        b = X.shape[1]
+        if len(self._chord) != b:  # a new batch size: new members, new factors
+            self._chord, self._eta = [None] * b, np.full(b, np.inf)
+        members = np.arange(b)
+        fresh = np.array([f is None for f in self._chord])
+        self._refresh_chord(X, np.flatnonzero(fresh))
+        increments = self._krylov_increments if krylov else self._chord_increments
+        eta0 = None if krylov else np.where(
+            np.isfinite(self._eta), np.maximum(self._eta, np.finfo(float).eps) ** 0.8, np.inf)
+        Y = Y0.copy()
+        done, its, theta = self._iterate(Y, C0, tol, max_iter, increments, members, True, eta0)
+        retry = np.flatnonzero(~done & ~fresh)  # stale factor failed: refactor at x_k, retry
+        if retry.size:
+            self._refresh_chord(X, retry)
+            Yr = Y0[:, retry].copy()
+            done_r, its_r, theta_r = self._iterate(Yr, C0[:, retry], tol[retry], max_iter,
+                                                   increments, retry, True)
+            Y[:, retry], done[retry], theta[retry] = Yr, done_r, theta_r
+            its += its_r
+        measured = np.isfinite(theta)
+        with np.errstate(divide="ignore"):
+            self._eta[measured] = np.where(theta[measured] < 1,
+                                           theta[measured] / (1 - theta[measured]), np.inf)
+        for j in np.flatnonzero(measured & (theta > THETA_REFRESH)):
+            self._chord[j] = None  # Hairer–Wanner: a new Jacobian for the next step
+        return Y, done, its
 
     def solve(self, x: Tensor, u: Tensor, guess: Tensor | None, newton_tol: float,
               max_iter: int, out: Tensor | None = None,
@@ -206,7 +409,7 @@ class SparseBackwardEulerNewton:
         ``out`` when given.  Starts from ``guess``, or the polynomial extrapolation through x
         and ``previous`` (1–3 earlier states, newest first), or x.  Tolerance ``tolerance``
         (floored at the dtype's rounding level).  A member that does not converge in
-        ``max_iter`` iterations (both modes) gets NaN."""
+        ``max_iter`` iterations (every mode, after its fallbacks) gets NaN."""
         X, U = _columns(x), _columns(u)
         C0 = np.asarray(self.E @ X) + self.dt * (self.Bd @ U)
         if guess is not None:
@@ -219,13 +422,22 @@ class SparseBackwardEulerNewton:
         else:
             Y0 = X.copy()
         tol = self.tolerance(X, newton_tol, torch.finfo(x.dtype).eps)
-        Y = Y0.copy()
-        simplified = self.mode == "simplified"
-        done, its = self._iterate(Y, C0, tol, max_iter, simplified)
-        if simplified and not done.all():  # restart the stalled members with full Newton
+        members = np.arange(X.shape[1])
+        if self.mode in ("chord", "newton_krylov"):
+            Y, done, its = self._solve_chord(X, Y0, C0, tol, max_iter,
+                                             self.mode == "newton_krylov")
+        else:
+            Y = Y0.copy()
+            simplified = self.mode == "simplified"
+            increments = self._simplified_increments if simplified else self._newton_increments
+            done, its, _ = self._iterate(Y, C0, tol, max_iter, increments, members, simplified)
+        if self.mode != "newton" and not done.all():  # the last resort: full Newton
             redo = np.flatnonzero(~done)
             Yr = Y0[:, redo].copy()
-            done_r, its_r = self._iterate(Yr, C0[:, redo], tol[redo], max_iter, False)
+            if self.mode != "simplified":
+                self._chord_drop(redo)
+            done_r, its_r, _ = self._iterate(Yr, C0[:, redo], tol[redo], max_iter,
+                                             self._newton_increments, redo, False)
             Y[:, redo], done[redo] = Yr, done_r
             its += its_r
         Y[:, ~done] = np.nan
@@ -234,6 +446,12 @@ class SparseBackwardEulerNewton:
             out.copy_(y)
             return out, its
         return y, its
+
+    def _chord_drop(self, members: np.ndarray) -> None:
+        """Forget the chord factors of ``members`` (their Pardiso slots are about to be reused
+        by full Newton); they are factored again at the next step."""
+        for b in members:
+            self._chord[b] = None
 
 
 class SparseBackwardEulerLinearization:
