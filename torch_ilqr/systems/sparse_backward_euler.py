@@ -11,11 +11,13 @@ symbolic analysis done once per member and numeric refactorization only.  Modes 
   "simplified": one LU of M₀ = E − dt A per dt, reused by every step and member (chord
       iteration at rate ~‖M₀⁻¹ dt J_q‖, poor when convection dominates); a member whose
       increments stop contracting restarts with full Newton;
-  "chord": the LU of M(x_k) at a step's start state, reused over the following steps and
-      refreshed by Hairer & Wanner's rule (§IV.8): after a step whose contraction rate θ
-      exceeded THETA_REFRESH, or at once when a step does not converge (then the step is
-      retried with M(x_k), and finally with full Newton); the first iteration of a step may
-      already stop on the previous step's rate, η = max(θ/(1 − θ), eps)^0.8 (RADAU5's rule);
+  "chord": one LU of M(y₀) at a step's starting guess y₀ (the extrapolation through the last
+      states), reused over the following steps and refreshed by Hairer & Wanner's rule
+      (§IV.8): after a step whose contraction rate θ exceeded THETA_REFRESH, or at once when
+      a step does not converge (then the step is retried with M(y₀), and finally with full
+      Newton); the first iteration of a step may already stop on the previous step's rate,
+      η = max(θ/(1 − θ), eps)^0.8 (RADAU5's rule).  M(y₀) rather than M(x_k): on the 2-D
+      Burgers benchmark (n = 10⁴) θ was 0.01–0.03 with M(y₀) against 0.10–0.16 with M(x_k);
   "newton_krylov": Newton with GMRES on the exact M(y), preconditioned by the chord factor.
 Every mode tests convergence on the exact residual's increments, so all converge to the same
 solution within the Newton tolerance.  DEFAULT_MODE (``default_mode``) is "chord" (measured in
@@ -362,11 +364,11 @@ class SparseBackwardEulerNewton:
         return done, its, last_theta
 
     # -- chord bookkeeping -----------------------------------------------------------------
-    def _refresh_chord(self, X: np.ndarray, members: np.ndarray) -> None:
-        """Factor M(x) at the step's start states X[:, members] for those members."""
+    def _refresh_chord(self, Y0: np.ndarray, members: np.ndarray) -> None:
+        """Factor M(y₀) at the step's starting guesses Y0[:, members] for those members."""
         if members.size == 0:
             return
-        K = self.system.kron.values(X[:, members])
+        K = self.system.kron.values(Y0[:, members])
         for c, b in enumerate(members):
             self._chord[b] = None  # a Pardiso slot is overwritten: drop the old factor first
             self._chord[b] = self.factor(self.pattern.matrix(K[:, c]), slot=int(b))
@@ -380,15 +382,15 @@ class SparseBackwardEulerNewton:
             self._chord, self._eta = [None] * b, np.full(b, np.inf)
         members = np.arange(b)
         fresh = np.array([f is None for f in self._chord])
-        self._refresh_chord(X, np.flatnonzero(fresh))
+        self._refresh_chord(Y0, np.flatnonzero(fresh))
         increments = self._krylov_increments if krylov else self._chord_increments
         eta0 = None if krylov else np.where(
             np.isfinite(self._eta), np.maximum(self._eta, np.finfo(float).eps) ** 0.8, np.inf)
         Y = Y0.copy()
         done, its, theta = self._iterate(Y, C0, tol, max_iter, increments, members, True, eta0)
-        retry = np.flatnonzero(~done & ~fresh)  # stale factor failed: refactor at x_k, retry
+        retry = np.flatnonzero(~done & ~fresh)  # stale factor failed: refactor at y₀, retry
         if retry.size:
-            self._refresh_chord(X, retry)
+            self._refresh_chord(Y0, retry)
             Yr = Y0[:, retry].copy()
             done_r, its_r, theta_r = self._iterate(Yr, C0[:, retry], tol[retry], max_iter,
                                                    increments, retry, True)
