@@ -18,7 +18,8 @@ symbolic analysis done once per member and numeric refactorization only.  Modes 
       Newton); the first iteration of a step may already stop on the previous step's rate,
       η = max(θ/(1 − θ), eps)^0.8 (RADAU5's rule).  M(y₀) rather than M(x_k): on the 2-D
       Burgers benchmark (n = 10⁴) θ was 0.01–0.03 with M(y₀) against 0.10–0.16 with M(x_k);
-  "newton_krylov": Newton with GMRES on the exact M(y), preconditioned by the chord factor.
+  "newton_krylov": Newton with GMRES on the exact M(y), preconditioned by the chord factor
+      (refreshed after a step where GMRES took more than KRYLOV_REFRESH_ITERATIONS).
 Every mode tests convergence on the exact residual's increments, so all converge to the same
 solution within the Newton tolerance.  DEFAULT_MODE (``default_mode``) is "chord" (measured in
 docs/pde2d.md, "Scale"): at n = 10⁵ it factors a few times per hundred steps where "newton"
@@ -51,6 +52,8 @@ BACKENDS = ("superlu", "pardiso")
 THETA_REFRESH = 0.1
 KRYLOV_RTOL = 1e-6  # GMRES's relative residual per Newton iteration ("newton_krylov")
 KRYLOV_RESTART = 20
+# refresh the preconditioner after a step whose GMRES needed more iterations than this
+KRYLOV_REFRESH_ITERATIONS = 5
 
 # polynomial extrapolation from x_k, x_{k-1}, ..., x_{k-d} to x_{k+1}, by degree d
 _EXTRAPOLATION = {1: (2.0, -1.0), 2: (3.0, -3.0, 1.0), 3: (4.0, -6.0, 4.0, -1.0)}
@@ -247,6 +250,7 @@ class SparseBackwardEulerNewton:
         self.solves = 0
         self._chord: list = []  # per member: its chord factor, or None (factor at next step)
         self._eta = np.zeros(0)  # per member: θ/(1 − θ) of its factor's last measured rate
+        self._krylov_its, self._krylov_slow = np.zeros(0, int), np.zeros(0, bool)
 
     @property
     def factorizations(self) -> int:
@@ -313,16 +317,19 @@ class SparseBackwardEulerNewton:
         for c, b in enumerate(members):
             lu = self._chord[b]
 
-            def precondition(v, lu=lu):
+            def precondition(v, lu=lu, b=b):
                 self.solves += 1
+                self._krylov_its[b] += 1
                 return lu.solve(np.asarray(v, float).ravel())
 
             Minv = scipy.sparse.linalg.LinearOperator((n, n), matvec=precondition,
                                                       dtype=np.float64)
+            self._krylov_its[b] = 0
             d, info = scipy.sparse.linalg.gmres(
                 self.pattern.matrix(K[:, c]), R[:, c], M=Minv, rtol=KRYLOV_RTOL, atol=0.0,
                 restart=KRYLOV_RESTART, maxiter=5)
             D[:, c] = d if info == 0 else np.nan
+            self._krylov_slow[b] |= self._krylov_its[b] > KRYLOV_REFRESH_ITERATIONS
         return D
 
     def _iterate(self, Y, C0, tol, max_iter: int, increments, members, stop_on_stall: bool,
@@ -380,6 +387,7 @@ class SparseBackwardEulerNewton:
         b = X.shape[1]
         if len(self._chord) != b:  # a new batch size: new members, new factors
             self._chord, self._eta = [None] * b, np.full(b, np.inf)
+        self._krylov_its, self._krylov_slow = np.zeros(b, int), np.zeros(b, bool)
         members = np.arange(b)
         fresh = np.array([f is None for f in self._chord])
         self._refresh_chord(Y0, np.flatnonzero(fresh))
@@ -400,7 +408,8 @@ class SparseBackwardEulerNewton:
         with np.errstate(divide="ignore"):
             self._eta[measured] = np.where(theta[measured] < 1,
                                            theta[measured] / (1 - theta[measured]), np.inf)
-        for j in np.flatnonzero(measured & (theta > THETA_REFRESH)):
+        degraded = self._krylov_slow if krylov else measured & (theta > THETA_REFRESH)
+        for j in np.flatnonzero(degraded):
             self._chord[j] = None  # Hairer–Wanner: a new Jacobian for the next step
         return Y, done, its
 
