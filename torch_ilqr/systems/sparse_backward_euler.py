@@ -4,9 +4,10 @@ E ẋ = A x + H (x ⊗ x) + B u: the Newton-type iterations and the step's Jacob
 One step solves R(y) = (E − dt A) y − dt q(y) − (E x + dt B u) = 0, q(y) = H (y ⊗ y), with
 Newton matrices M(y) = E − dt (A + J_q(y)), all on one fixed sparsity pattern
 (``NewtonPattern``).  Direct solver (``BACKENDS``): SciPy's SuperLU, with the fill-reducing
-column order of the first factorization reused by every later one, or, where the optional
-``pypardiso`` is installed (``pip install 'torch-ilqr[pardiso]'``), MKL Pardiso with its
-symbolic analysis done once per member and numeric refactorization only.  Modes (``MODES``):
+column order of the first factorization reused by every later one (the default), or, with
+the optional ``pypardiso`` (``pip install 'torch-ilqr[pardiso]'``, backend="pardiso"), MKL
+Pardiso with its symbolic analysis done once per member and numeric refactorization only.
+Modes (``MODES``):
   "newton": one factorization of M(y) per iteration and member (quadratic convergence);
   "simplified": one LU of M₀ = E − dt A per dt, reused by every step and member (chord
       iteration at rate ~‖M₀⁻¹ dt J_q‖, poor when convection dominates); a member whose
@@ -46,6 +47,7 @@ if TYPE_CHECKING:
 MODES = ("simplified", "newton", "chord", "newton_krylov")
 DEFAULT_MODE = "chord"
 BACKENDS = ("superlu", "pardiso")
+DEFAULT_BACKEND = "superlu"
 # refresh the chord factor after a step contracting slower than this: RADAU5's value for
 # expensive Jacobians (its default 0.001 is for cheap ones); one refactorization at n = 10⁵
 # costs as much as ~35 SuperLU solves (or ~6 Pardiso solves)
@@ -65,7 +67,9 @@ def pardiso_available() -> bool:
 
 
 def default_backend() -> str:
-    return "pardiso" if pardiso_available() else "superlu"
+    """DEFAULT_BACKEND: SuperLU (pure SciPy).  Pardiso refactors ~10× faster at n = 10⁵ but
+    its solves were not faster, and the chord mode's cost is mostly solves (docs/pde2d.md)."""
+    return DEFAULT_BACKEND
 
 
 def _columns(t: Tensor) -> np.ndarray:
@@ -224,9 +228,10 @@ class SparseBackwardEulerNewton:
     docstring), batched over members; built by ``system.backward_euler_newton(dt, batch)``.
 
     Holds M₀ = E − dt A (CSC) and its LU (``simplified``, and the rounding floor), the Newton
-    matrices' pattern and factorizer (``backend``: "auto" = Pardiso where installed, else
-    SuperLU), and the chord factors per member.  ``factorizations`` and ``solves`` (right-hand
-    sides through a factor, GMRES's preconditioner applications included) count work.
+    matrices' pattern and factorizer (``backend``: "auto" = DEFAULT_BACKEND, or "pardiso"
+    where pypardiso is installed), and the chord factors per member.  ``factorizations`` and
+    ``solves`` (right-hand sides through a factor, GMRES's preconditioner applications
+    included) count work.
     """
 
     def __init__(self, system: SparseQuadraticSystem, dt: float, mode: str = "auto",
