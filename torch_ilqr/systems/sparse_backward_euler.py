@@ -22,9 +22,9 @@ Modes (``MODES``):
   "newton_krylov": Newton with GMRES on the exact M(y), preconditioned by the chord factor
       (refreshed after a step where GMRES took more than KRYLOV_REFRESH_ITERATIONS).
 Every mode tests convergence on the exact residual's increments, so all converge to the same
-solution within the Newton tolerance.  DEFAULT_MODE (``default_mode``) is "chord" (measured in
-docs/pde2d.md, "Scale"): at n = 10⁵ it factors a few times per hundred steps where "newton"
-factors twice per step.
+solution within the Newton tolerance.  DEFAULT_MODE is "chord" (measured in docs/pde2d.md,
+"Scale"): on the 2-D Burgers benchmark it factored about every other step where "newton"
+factors ~3 times per step, 2.7× faster at n = 10⁴ and ~1.4× per step at n = 10⁵.
 """
 
 from __future__ import annotations
