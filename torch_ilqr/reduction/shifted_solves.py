@@ -11,11 +11,12 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from torch_ilqr.reduction.factors import _EPS, _columns, orthonormal_basis
-from torch_ilqr.systems import compiled
+from torch_ilqr.systems import compiled, cyclic
+from torch_ilqr.systems.cyclic import DIAG, LOWER, UPPER
 
 
-def _cyclic_diagonals(M, n: int):
-    """(sub, main, super, corner (0, n-1), corner (n-1, 0)) of M (n, n) when all its nonzeros
+def _cyclic_diagonals(M, n: int) -> np.ndarray | None:
+    """The diagonals (3, n) of M (n, n) in ``CyclicTridiagonal``'s layout when all its nonzeros
     lie on the three cyclic diagonals (offset 0, +1, -1 mod n), else None."""
     coo = scipy.sparse.coo_array(M)
     nonzero = coo.data != 0
@@ -23,84 +24,52 @@ def _cyclic_diagonals(M, n: int):
     if not np.isin(offset, (0, 1, n - 1)).all():
         return None
     csr = scipy.sparse.csr_array(M)
-    return (np.asarray(csr.diagonal(-1), np.float64), np.asarray(csr.diagonal(0), np.float64),
-            np.asarray(csr.diagonal(1), np.float64), float(csr[0, n - 1]), float(csr[n - 1, 0]))
+    out = np.zeros((3, n))
+    out[LOWER, 1:], out[DIAG], out[UPPER, :-1] = (csr.diagonal(k) for k in (-1, 0, 1))
+    out[LOWER, 0], out[UPPER, -1] = csr[0, n - 1], csr[n - 1, 0]
+    return out
 
 
 class _CyclicTridiagonalSolver:
-    """Solves with ``M = F + p G`` (or M^T) for a cyclic tridiagonal pencil in O(n k).
+    """Solves with ``M = F + p G`` (or Mᵀ) for a cyclic tridiagonal pencil in O(n k), by the
+    one cyclic solver of ``systems.cyclic``: ``solve_compiled`` its compiled Thomas kernel (no
+    factorization kept), ``factor`` + ``solve`` its LAPACK factor (``CyclicFactor``) of the
+    latest shift.  ``F_diagonals``, ``G_diagonals`` (3, n) in ``CyclicTridiagonal``'s layout."""
 
-    ``M = T + U C V^T`` with T the tridiagonal part, U = [e_0, e_{n-1}], V = [e_{n-1}, e_0]
-    and C = diag(M[0, n-1], M[n-1, 0]) (the periodic corners); T is factored by LAPACK
-    ``gttrf`` (partial pivoting) and the corners are corrected by Sherman-Morrison-Woodbury:
-    ``M^-1 r = y - Z (I + C V^T Z)^-1 C V^T y`` with ``y = T^-1 r``, ``Z = T^-1 U``, and
-    ``M^-T r`` alike with T^T, U and V swapped. ``factor`` returns False (the caller then takes
-    the sparse LU) when T is singular or the 2 x 2 capacitance matrix is ill-conditioned.
-    """
-
-    def __init__(self, F_diagonals, G_diagonals, n: int):
+    def __init__(self, F_diagonals: np.ndarray, G_diagonals: np.ndarray, n: int):
         self.F, self.G, self.n = F_diagonals, G_diagonals, n
+        self.factored = None
+
+    def diagonals(self, p: complex, dtype) -> np.ndarray:
+        """The diagonals (3, n) of F + p G (p's real part for a real dtype)."""
+        coefficient = p.real if dtype == np.float64 else complex(p)
+        return (self.F + coefficient * self.G).astype(dtype)
 
     def factor(self, p: complex, dtype) -> bool:
-        coefficient = p.real if dtype == np.float64 else complex(p)
-        dl, d, du, a, b = (f + coefficient * g for f, g in zip(self.F, self.G, strict=True))
-        gttrf, self.gttrs = scipy.linalg.get_lapack_funcs(
-            ("gttrf", "gttrs"), dtype=np.dtype(dtype))
-        *self.lu, info = gttrf(np.asarray(dl, dtype), np.asarray(d, dtype), np.asarray(du, dtype))
-        if info != 0:
+        """Factors F + p G; False (the caller then takes the sparse LU) when it is singular
+        or its corner correction ill-conditioned."""
+        try:
+            self.factored = cyclic.CyclicFactor(self.diagonals(p, dtype))
+        except cyclic.SingularCyclicMatrix:
             return False
-        self.corners = np.array([a, b], dtype)
-        self.periodic = a != 0 or b != 0
-        self.capacitance = {}
-        if self.periodic:
-            n = self.n
-            U = np.zeros((n, 2), dtype, order="F")
-            U[0, 0] = U[n - 1, 1] = 1.0
-            Z = self._tri(U, "N")  # T^-1 U
-            picked = Z[[n - 1, 0]]  # V^T T^-1 U; its transpose is U^T T^-T V
-            for trans, P in (("N", picked), ("T", picked.T)):
-                # M = T + U C V^T and M^T = T^T + V C U^T
-                small = np.eye(2) + self.corners[:, None] * P
-                if not np.isfinite(small).all() or np.linalg.cond(small) > 1e8:
-                    return False
-                self.capacitance[trans] = [Z if trans == "N" else None, np.linalg.inv(small)]
         return True
 
     def solve_compiled(self, p: complex, dtype, rhs: np.ndarray,
                        transpose: bool) -> np.ndarray | None:
-        """M⁻¹ rhs (or M⁻ᵀ rhs) by the compiled Thomas solve (``systems.compiled``), all
-        columns of rhs (n, k) in one sweep, no factorization kept; None where it declines (M
-        not diagonally dominant, a tiny pivot or corner correction): then use ``factor``."""
-        coefficient = p.real if dtype == np.float64 else complex(p)
-        dl, d, du, a, b = (f + coefficient * g for f, g in zip(self.F, self.G, strict=True))
-        lo, up = np.empty(self.n, dtype), np.empty(self.n, dtype)
-        lo[0], lo[1:], up[:-1], up[-1] = a, dl, du, b  # CyclicTridiagonal's layout
+        """M⁻¹ rhs (or M⁻ᵀ rhs) by the compiled Thomas solve, all columns of rhs (n, k) in one
+        sweep; None where it declines (M not diagonally dominant, a tiny pivot or corner
+        correction): then use ``factor``."""
+        T = self.diagonals(p, dtype)
         if transpose:
-            lo, up = np.roll(up, 1), np.roll(lo, -1)
+            T = cyclic.transposed_diagonals(T)
         out = np.empty(rhs.shape, dtype)
-        status = compiled.cyclic_solve(lo, np.asarray(d, dtype), up, np.ascontiguousarray(rhs),
-                                       out, np.empty((2, self.n), dtype))
+        status = compiled.cyclic_solve(T[0], T[1], T[2], np.ascontiguousarray(rhs, dtype), out,
+                                       np.empty((2, self.n), dtype))
         return out if status == 0 else None
 
-    def _tri(self, rhs: np.ndarray, trans: str) -> np.ndarray:
-        x, info = self.gttrs(*self.lu, rhs, trans=trans)
-        if info != 0:  # only for an illegal argument
-            raise RuntimeError(f"gttrs failed with info {info}")
-        return x
-
     def solve(self, rhs: np.ndarray, transpose: bool) -> np.ndarray:
-        trans = "T" if transpose else "N"
-        y = self._tri(np.asfortranarray(rhs), trans)
-        if self.periodic:
-            n = self.n
-            if self.capacitance[trans][0] is None:  # T^-T V, on the first transposed solve
-                V = np.zeros((n, 2), y.dtype, order="F")
-                V[n - 1, 0] = V[0, 1] = 1.0
-                self.capacitance[trans][0] = self._tri(V, trans)
-            Z, inverse = self.capacitance[trans]
-            picked = y[[n - 1, 0]] if trans == "N" else y[[0, n - 1]]
-            y -= Z @ (inverse @ (self.corners[:, None] * picked))
-        return y
+        """M⁻¹ rhs (or M⁻ᵀ rhs) with the factor of the latest ``factor`` call."""
+        return self.factored.solve(rhs, transpose)
 
 
 class _ShiftedSolver:

@@ -2,8 +2,9 @@
 (``pip install torch-ilqr[fast]``); ``available()`` says whether they are.
 
 * ``cyclic_solve``: a cyclic tridiagonal solve by the Thomas algorithm (no pivoting) with the
-  Sherman–Morrison corner split of ``cyclic._corner_split``, all right-hand sides and the
-  corner's column in one sweep (real or complex: the shifted solves of LR-ADI and RADI too).
+  Sherman–Morrison corner split of ``cyclic`` (the fast path of its one algorithm), all
+  right-hand sides and the corner's column in one sweep (real or complex: the shifted solves
+  of LR-ADI and RADI too).
   It refuses (returns 1) a matrix that is not row diagonally dominant, for which elimination
   without pivoting is not known to be stable (Higham, *Accuracy and Stability*, §9.6); the
   caller then uses LAPACK ``gtsv`` (partial pivoting).  12 ms against ~29 ms for ``gtsv`` in a
@@ -21,6 +22,9 @@ from __future__ import annotations
 import numpy as np
 
 from torch_ilqr._internal import numba as _numba
+
+# the corner correction is refused where |1 + vᵀz| <= CORNER_TOLERANCE (1 + |vᵀz|)
+CORNER_TOLERANCE = 1e-8
 
 
 @_numba.kernels
@@ -69,7 +73,7 @@ def _kernels(jit):
         ratio = beta / gamma
         vz = z[0] + ratio * z[n - 1]
         denominator = 1.0 + vz
-        if abs(denominator) <= 1e-8 * (1.0 + abs(vz)):  # ill-conditioned corner correction
+        if abs(denominator) <= CORNER_TOLERANCE * (1.0 + abs(vz)):  # ill-conditioned correction
             return 2
         factors = (out[0] + ratio * out[n - 1]) / denominator
         for i in range(n):
@@ -124,8 +128,8 @@ def cyclic_solve(lo: np.ndarray, d: np.ndarray, up: np.ndarray, rhs: np.ndarray,
     layout), rhs and out (n,) or (n, k) (row-major: all k columns in one sweep), real or
     complex; ``work`` (2, n) scratch of T's dtype; the inputs are kept.  Returns 0 on
     success, 1 when T is not row diagonally dominant (then use LAPACK), 2 when a pivot is zero
-    or the corner correction is ill-conditioned (|1 + vᵀz| <= 1e-8 (1 + |vᵀz|)); out is
-    garbage unless 0."""
+    or the corner correction is ill-conditioned (|1 + vᵀz| <= CORNER_TOLERANCE (1 + |vᵀz|));
+    out is garbage unless 0."""
     vector = rhs.ndim == 1
     if vector:  # reshape, not [:, None]: a C-contiguous (n, 1) view compiles to tight loops
         rhs, out = rhs.reshape(-1, 1), out.reshape(-1, 1)
