@@ -10,7 +10,8 @@ SMALL_MATVEC = 32
 
 
 def matvec(M: Tensor, v: Tensor) -> Tensor:
-    """M v over the last dims: M (..., a, b), v (..., b) -> (..., a)."""
+    """M v over the last dims: M (..., a, b), v (..., b) -> (..., a), broadcast against each
+    other.  The library's one matrix-vector helper (the solvers', the scans', the adjoint's)."""
     if v.shape[-1] <= SMALL_MATVEC:
         return (M * v.unsqueeze(-2)).sum(-1)
     return (M @ v.unsqueeze(-1)).squeeze(-1)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from torch_ilqr._internal.linalg import symmetric_part
+from torch_ilqr._internal.linalg import matvec, symmetric_part
 from torch_ilqr.lq.riccati import augment
 
 # m = 1 and 1 + n <= this: the batch-last closed-form Riccati step
@@ -92,13 +92,6 @@ def small_matmul(X: Tensor, Y: Tensor) -> Tensor:
     if X.shape[-2] * X.shape[-1] * Y.shape[-1] <= SMALL_PRODUCT_MAX:
         return (X.unsqueeze(-1) * Y.unsqueeze(-3)).sum(-2)
     return X @ Y
-
-
-def matvec(M: Tensor, v: Tensor) -> Tensor:
-    """M v for M (..., p, q), v (..., q) -> (..., p), broadcast for small matrices."""
-    if M.shape[-2] * M.shape[-1] <= SMALL_PRODUCT_MAX:
-        return (M * v.unsqueeze(-2)).sum(-1)
-    return (M @ v.unsqueeze(-1)).squeeze(-1)
 
 
 def _terminal(HN: Tensor, gN: Tensor) -> Tensor:

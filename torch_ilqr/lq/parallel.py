@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from torch_ilqr._internal.linalg import symmetric_part
+from torch_ilqr._internal.linalg import matvec, symmetric_part
 from torch_ilqr.lq import compiled as compiled_lq
 from torch_ilqr.lq.riccati import _solve_positive_definite
 from torch_ilqr.lq.scan import affine_scan, associative_scan
@@ -78,10 +78,6 @@ def _unpack(P: Tensor) -> tuple[Tensor, ...]:
     return torch.split_with_sizes(P, (n, 1, n, 1, n), dim=-1)  # one dispatch for five views
 
 
-def _mv(M: Tensor, v: Tensor) -> Tensor:
-    return (M @ v.unsqueeze(-1)).squeeze(-1)
-
-
 def _per_step(M: Tensor, Bn: int, steps: int) -> Tensor:
     """A shared (n, n), per-member (B, n, n) or per-step (B, steps, n, n) matrix as
     (B, steps, n, n)."""
@@ -98,7 +94,7 @@ def value_functions(A, Bu, d, Q, R, Qf, q, r, qN) -> tuple[Tensor, Tensor]:
                                       torch.cat([Bu.mT, r.unsqueeze(-1)], dim=-1))[0]
     # δu = v − R⁻¹ r: ½ vᵀRv, dynamics δx⁺ = A δx + B v + (d − B R⁻¹ r)
     C = Bu @ RinvBr[..., :n]
-    b = d - _mv(Bu, RinvBr[..., n])
+    b = d - matvec(Bu, RinvBr[..., n])
     zeros = A.new_zeros(Bn, 1, n, 2 * n + 1)
     # J of every element symmetric bit for bit (the scan's combine keeps it so): a weight
     # formed by a BLAS product, L Lᵀ, may differ from its transpose in the last bit
@@ -127,9 +123,9 @@ def step_model(S, s, dX, dU, Q, R, Qf, q, r, qN) -> Tensor:
     R (m, m), (B, m, m) or per step (B, N, m, m)."""
     N = dU.shape[1]
     slope = (q * dX[:, :N]).sum((1, 2)) + (r * dU).sum((1, 2)) + (qN * dX[:, N]).sum(-1)
-    control = (dU * _mv(R, dU)).sum((1, 2)) if R.ndim == 4 else _quad(dU, R)
+    control = (dU * matvec(R, dU)).sum((1, 2)) if R.ndim == 4 else _quad(dU, R)
     curvature = _quad(dX[:, :N], Q) + control + _quad(dX[:, N], Qf)
-    costate = (s[:, 1:] + _mv(S[:, 1:], dX[:, 1:])).abs().flatten(1).amax(-1)
+    costate = (s[:, 1:] + matvec(S[:, 1:], dX[:, 1:])).abs().flatten(1).amax(-1)
     return torch.stack([slope, curvature, costate], dim=-1)
 
 
@@ -151,13 +147,13 @@ def solve_lq(A, Bu, d, Q, R, Qf, q, r, qN, method: str = "auto", R_model=None
     S1, s1 = S[:, 1:], s[:, 1:]
     SB = S1 @ Bu
     Quu = Bu.mT @ SB + _per_step(R, Bn, N)
-    Qu = r + _mv(Bu.mT, s1 + _mv(S1, d))
+    Qu = r + matvec(Bu.mT, s1 + matvec(S1, d))
     rhs = torch.cat([Qu.unsqueeze(-1), SB.mT @ A], dim=-1)
     G, pd = _solve_positive_definite(0.5 * (Quu + Quu.mT), rhs)
     G = -G
     K = G[..., 1:]
-    dX = affine_scan(A + Bu @ K, _mv(Bu, G[..., 0]) + d, A.new_zeros(Bn, n), method="scan")
-    dU = G[..., 0] + _mv(K, dX[:, :N])
+    dX = affine_scan(A + Bu @ K, matvec(Bu, G[..., 0]) + d, A.new_zeros(Bn, n), method="scan")
+    dU = G[..., 0] + matvec(K, dX[:, :N])
     finite = torch.isfinite(G).flatten(1).all(-1) & torch.isfinite(dX).flatten(1).all(-1)
     model = step_model(S, s, dX, dU, Q, R if R_model is None else R_model, Qf, q, r, qN)
     return ParallelLQSolution(S, s, G, dX, dU, pd.all(-1) & finite, model)
