@@ -30,7 +30,7 @@ from omegaconf import OmegaConf
 
 import torch_ilqr as ti
 from torch_ilqr.experiment.config import RomComparisonJobConfig
-from torch_ilqr.experiment.rom_families import _pod_projection, training_data
+from torch_ilqr.experiment.rom_families import training_data
 
 OPINF_FIT = r"""
 import json, sys, time
@@ -66,10 +66,8 @@ def burgers_samples(orders):
     cfg = OmegaConf.structured(RomComparisonJobConfig)
     problem = ti.problems.burgers()
     data = training_data(cfg, problem)
-    proj = _pod_projection(data, problem, max(orders))
-    pieces = [ti.reduction.backward_differences(X.numpy(), U.numpy(), problem.dt)
-              for X, U in zip(data.X, data.U, strict=True)]
-    S, D, U = (np.vstack([p[i] for p in pieces]) for i in range(3))
+    proj = ti.reduction.pod_projection(data.X, max(orders), E=problem.system.M.numpy())
+    S, D, U = ti.reduction.trajectory_samples(data.X, data.U, problem.dt)
     return {r: (S @ proj.truncate(r).W, D @ proj.truncate(r).W, U) for r in orders}
 
 

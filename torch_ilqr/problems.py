@@ -17,11 +17,13 @@ from torch import Tensor, nn
 
 from torch_ilqr import reduction
 from torch_ilqr._internal.sparse import apply_rows, to_dense
+from torch_ilqr._internal.validation import to_numpy
 from torch_ilqr.costs.quadratic import QuadraticCost
 from torch_ilqr.dynamics import DiscreteDynamics, DiscretizedSystem, discretize
 from torch_ilqr.solvers.ilqr import ILQR
 from torch_ilqr.systems import Burgers, InvertedPendulum, StackedQuadraticSystem, TwoLinkArm
 from torch_ilqr.systems.base import ControlSystem
+from torch_ilqr.systems.quadratic import QuadraticSystem, ReducedQuadraticSystem
 
 
 @dataclass
@@ -215,6 +217,29 @@ def reduced_problem(problem: Problem, roms) -> Problem:
                                  cost.running_target, W))
     dynamics = discretize(rom, problem.dt, _method_of(problem.dynamics, "backward_euler"))
     return Problem(rom, dynamics, rom_cost, rom.restrict(problem.x0), problem.horizon, problem.dt)
+
+
+def learned_rom(system: QuadraticSystem, operators, projection) -> ReducedQuadraticSystem:
+    """The ROM with learned operators (``reduction.QuadraticOperators``: A (r, r), G3
+    (r, r, r), B (r, m), e.g. ``reduction.opinf_rom(...).operators``) on the basis of
+    ``projection`` (V, W (n, r)): x_r' = A x_r + G3(x_r, x_r) + B u, y = C V x_r."""
+    dt, device = system.A.dtype, system.A.device
+    V, W = (torch.as_tensor(getattr(projection, k), dtype=dt, device=device) for k in "VW")
+    A, G3, B = (torch.as_tensor(getattr(operators, k), dtype=dt, device=device)
+                for k in ("A", "G3", "B"))
+    return ReducedQuadraticSystem(A, G3, B, system.C @ V, V, W, dtype=dt, device=device)
+
+
+def energy_preserving_rom(system: QuadraticSystem, projection, S=None) -> ReducedQuadraticSystem:
+    """The projected ROM ``system.project(projection)`` with its quadratic term G_r (r, r, r)
+    replaced by ``reduction.energy_preserving(G_r, S)``: ``x_rᵀ S G_r(x_r, x_r) = 0`` for every
+    x_r.  S (r, r) symmetric positive definite; default ``reduction.energy_weight(projection)``
+    (diag(1/σ) of a balancing)."""
+    rom = system.project(projection)
+    S = reduction.energy_weight(projection) if S is None else S
+    G3 = reduction.energy_preserving(to_numpy(rom.G.dense()), S)
+    operators = reduction.QuadraticOperators(to_numpy(rom.A), G3, to_numpy(rom.B))
+    return learned_rom(system, operators, rom)
 
 
 def _restrict(v: Tensor, W: Tensor) -> Tensor:

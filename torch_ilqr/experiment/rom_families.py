@@ -89,57 +89,34 @@ def _mass(system) -> np.ndarray:
     return system.M.detach().cpu().numpy()
 
 
-def _rom(system, A, G3, B, V, W) -> ReducedQuadraticSystem:
-    dt = system.A.dtype
-    return ReducedQuadraticSystem(A, torch.as_tensor(G3, dtype=dt), B,
-                                  system.C @ torch.as_tensor(V, dtype=dt), V, W, dtype=dt)
-
-
 def _projected(system, proj) -> ReducedQuadraticSystem:
     return system.project(proj)
 
 
-def energy_weight(proj) -> np.ndarray:
-    """S = diag(1/σ_i) of a balancing (1 for modes kept exactly), (r, r)."""
-    s = proj.singular_values[: proj.order]
-    return np.diag(np.where(np.isfinite(s), 1.0 / s, 1.0))
-
-
-def _energy_preserving(system, proj) -> ReducedQuadraticSystem:
-    rom = system.project(proj)
-    G3 = ti.reduction.energy_preserving(rom.G.dense().detach().cpu().numpy(), energy_weight(proj))
-    return _rom(system, rom.A, G3, rom.B, rom.V, rom.W)
+# the kit's name of the library's S = diag(1/σ) (kept for callers of the kit)
+energy_weight = ti.reduction.energy_weight
 
 
 def _pod_projection(data: TrainingData, problem, order: int):
-    snaps = data.X.reshape(-1, data.X.shape[-1]).mT.detach().cpu().numpy()
-    return ti.reduction.pod(snaps, order, E=_mass(problem.system)).explicit()
+    return ti.reduction.pod_projection(data.X, order, E=_mass(problem.system))
 
 
 def _opinf_roms(cfg, problem, data: TrainingData, proj, orders) -> tuple[list, dict, dict]:
     """One learned ROM per order on the POD basis; {order: chosen λ}; {order: why the fit
     cannot be trusted, or None} (``reduction.fit_diagnosis``)."""
-    states, ddts, inputs = [], [], []
-    for X, U in zip(data.X, data.U, strict=True):
-        s, d, u = ti.reduction.backward_differences(X.numpy(), U.numpy(), problem.dt)
-        states.append(s)
-        ddts.append(d)
-        inputs.append(u)
-    S, D, Uin = np.vstack(states), np.vstack(ddts), np.vstack(inputs)
+    samples = ti.reduction.trajectory_samples(data.X, data.U, problem.dt)
+    validation = (data.X_val.numpy(), data.U_val.numpy(), problem.dt)
     c = cfg.rom_comparison
     grid = [(float(a), float(b)) for a in c.opinf_grid for b in c.opinf_quadratic_grid]
     roms, lams, diagnoses = [], {}, {}
     for r in orders:
         p = proj.truncate(r)
-        V, W = p.V, p.W
-        val = (data.X_val.numpy() @ W, data.U_val.numpy(), problem.dt)
         with warnings.catch_warnings():  # the diagnosis goes into the results instead
             warnings.simplefilter("ignore", ti.reduction.ReductionWarning)
-            ops, scores = ti.reduction.select_regularization(S @ W, D @ W, Uin, val, grid=grid)
-        lams[r] = ops.regularization
-        diagnoses[r] = ti.reduction.fit_diagnosis(scores, ops.regularization,
-                                                  validation_states=val[0])
-        roms.append(_rom(problem.system, ops.A, ops.G3, ops.B, V, W))
+            fit = ti.reduction.opinf_rom(samples, p.W, validation, grid=grid)
+        lams[r] = fit.operators.regularization
+        diagnoses[r] = fit.diagnosis
+        roms.append(ti.problems.learned_rom(problem.system, fit.operators, p))
     return roms, lams, diagnoses
 
 
@@ -186,7 +163,7 @@ def family_batch(cfg: DictConfig, problem, methods, orders) -> FamilyBatch:
             if base not in bases:
                 bases[base] = _balanced(cfg, problem, base, top)
             proj, seconds[method] = bases[base]
-            make = _energy_preserving if method.endswith("_ep") else _projected
+            make = ti.problems.energy_preserving_rom if method.endswith("_ep") else _projected
             built = [make(system, proj.truncate(r)) for r in orders]
         roms += built
         members += [(method, r) for r in orders]

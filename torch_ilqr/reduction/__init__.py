@@ -19,7 +19,7 @@ from torch_ilqr.reduction.balanced import (
     lqg_balanced_truncation,
     lqg_characteristic_values,
 )
-from torch_ilqr.reduction.energy import energy_preserving, energy_rate
+from torch_ilqr.reduction.energy import energy_preserving, energy_rate, energy_weight
 from torch_ilqr.reduction.initial_state import initial_state_inputs
 from torch_ilqr.reduction.large_scale import (
     low_rank_balanced_truncation,
@@ -34,14 +34,17 @@ from torch_ilqr.reduction.low_rank import (
     riccati_residual_norm,
 )
 from torch_ilqr.reduction.opinf import (
+    OpInfFit,
     QuadraticOperators,
     backward_differences,
     fit_diagnosis,
     operator_inference,
+    opinf_rom,
     select_regularization,
     simulate_backward_euler,
+    trajectory_samples,
 )
-from torch_ilqr.reduction.pod import pod
+from torch_ilqr.reduction.pod import pod, pod_projection
 from torch_ilqr.reduction.projection import Projection, ReductionWarning
 from torch_ilqr.reduction.quadratic_balanced import (
     QuadraticGramians,
@@ -61,6 +64,7 @@ __all__ = [
     "balanced_truncation",
     "energy_preserving",
     "energy_rate",
+    "energy_weight",
     "fit_diagnosis",
     "gramian_factors_lr_adi",
     "hankel_singular_values",
@@ -72,12 +76,16 @@ __all__ = [
     "low_rank_lqg_balanced_truncation",
     "lyapunov_lr_adi",
     "lyapunov_residual_norm",
+    "OpInfFit",
     "operator_inference",
+    "opinf_rom",
     "pod",
+    "pod_projection",
     "quadratic_balanced_truncation",
     "riccati_lr_radi",
     "riccati_residual_norm",
     "select_regularization",
+    "trajectory_samples",
     "simulate_backward_euler",
     "truncated_gramians",
     "tustin",

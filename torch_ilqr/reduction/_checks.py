@@ -10,6 +10,17 @@ import numbers
 import numpy as np
 
 
+def as_float_array(value, name: str, min_ndim: int) -> np.ndarray:
+    """``value`` (array-like or torch tensor) as a float64 array of at least ``min_ndim``
+    dims (finiteness is checked where it is used)."""
+    if hasattr(value, "detach"):  # a torch tensor, without importing torch
+        value = value.detach().cpu().numpy()
+    out = np.asarray(value, dtype=np.float64)
+    if out.ndim < min_ndim:
+        raise ValueError(f"{name} must have at least {min_ndim} dims, got shape {out.shape}")
+    return out
+
+
 def as_matrix(value, name: str) -> np.ndarray:
     """``value`` (array-like or torch tensor) as a finite float64 2-D array, copied."""
     if hasattr(value, "detach"):  # a torch tensor, without importing torch

@@ -66,3 +66,12 @@ def energy_rate(G3, x, S=None) -> np.ndarray:
     q = np.einsum("abc,...b,...c->...a", G3, x, x)
     Sx = x if S is None else x @ np.asarray(S, dtype=np.float64).T
     return np.einsum("...a,...a->...", Sx, q)
+
+
+def energy_weight(projection) -> np.ndarray:
+    """S = diag(1/σ_i) (r, r) of a balancing projection of order r (σ its singular values;
+    1 for modes kept exactly, whose σ is not finite): for BT and QB-BT the reduced A_r has
+    ``A_r Σ + Σ A_rᵀ ≤ 0``, so with this S the unforced ROM energy ``x_rᵀ S x_r`` of an
+    energy-preserving quadratic term cannot grow."""
+    s = np.asarray(projection.singular_values[: projection.order], dtype=np.float64)
+    return np.diag(np.where(np.isfinite(s), 1.0 / s, 1.0))

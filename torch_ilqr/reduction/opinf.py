@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from torch_ilqr._internal.validation import warn_at_caller
-from torch_ilqr.reduction._checks import as_matrix
+from torch_ilqr.reduction._checks import as_float_array, as_matrix
 from torch_ilqr.reduction.projection import ReductionWarning
 
 
@@ -111,6 +111,45 @@ def backward_differences(X, U, dt: float) -> tuple[np.ndarray, np.ndarray, np.nd
     if U.shape[0] != X.shape[0] - 1:
         raise ValueError(f"U must have {X.shape[0] - 1} rows (one per step of X), got {U.shape}")
     return X[1:], (X[1:] - X[:-1]) / dt, U
+
+
+def trajectory_samples(X, U, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``backward_differences`` of T trajectories X (T, N+1, n) under U (T, N, m), stacked:
+    states (T N, n), derivatives (T N, n), inputs (T N, m)."""
+    X, U = as_float_array(X, "X", 3), as_float_array(U, "U", 3)
+    if X.ndim != 3 or U.ndim != 3 or U.shape[:2] != (X.shape[0], X.shape[1] - 1):
+        raise ValueError(f"X must be (T, N+1, n) and U (T, N, m) with the same T and N, got "
+                         f"{X.shape} and {U.shape}")
+    samples = [backward_differences(x, u, dt) for x, u in zip(X, U, strict=True)]
+    return tuple(np.vstack(part) for part in zip(*samples, strict=True))
+
+
+@dataclass(frozen=True)
+class OpInfFit:
+    """A learned ROM on a basis: its operators, {λ: validation error} of the grid, and why the
+    fit cannot be trusted (``fit_diagnosis``), or None."""
+
+    operators: QuadraticOperators
+    scores: dict
+    diagnosis: str | None
+
+
+def opinf_rom(samples, basis, validation, *, grid=None) -> OpInfFit:
+    """Operator inference of the reduced model in the coordinates x_r = Wᵀ x.
+
+    samples: full-state (states (k, n), derivatives (k, n), inputs (k, m)), e.g. from
+    ``trajectory_samples``; basis: W (n, r) (for a Galerkin POD basis, W = E V, the reduced
+    derivatives are then exactly Wᵀ f); validation: (X (N+1, n) full states, U (N, m), dt).
+    λ by ``select_regularization`` on the validation run restricted alike (which warns about a
+    fit that cannot be trusted; the reason is also ``diagnosis``)."""
+    states, derivatives, inputs = samples
+    W = as_matrix(basis, "basis")
+    X_val, U_val, dt = validation
+    Xr_val = as_matrix(X_val, "validation states") @ W
+    ops, scores = select_regularization(states @ W, derivatives @ W, inputs,
+                                        (Xr_val, U_val, dt), grid=grid)
+    return OpInfFit(ops, scores, fit_diagnosis(scores, ops.regularization,
+                                               validation_states=Xr_val))
 
 
 def simulate_backward_euler(ops: QuadraticOperators, x0, U, dt: float, *, tol: float = 1e-12,

@@ -23,7 +23,7 @@ import scipy.linalg
 import scipy.sparse
 
 from torch_ilqr._internal.validation import warn_at_caller
-from torch_ilqr.reduction._checks import as_matrix, check_order
+from torch_ilqr.reduction._checks import as_float_array, as_matrix, check_order
 from torch_ilqr.reduction.projection import Projection, ReductionWarning
 
 _EPS = np.finfo(np.float64).eps
@@ -113,3 +113,12 @@ def pod(snapshots, order: int, *, E=None, method: str = "auto",
                       f"using order {q}", ReductionWarning)
         order = q
     return Projection(U, U, s, "pod", _right=U, _left=U, E=E).truncate(order)
+
+
+def pod_projection(trajectories, order: int, *, E=None, method: str = "auto") -> Projection:
+    """The POD projection of every state in ``trajectories`` (..., n), e.g. T trajectories
+    (T, N+1, n), for the explicit system ``x' = E⁻¹ f(x, u)``: V (n, r) with ``Vᵀ E V = I``
+    and the Galerkin test basis W = E V (n, r), so ``Wᵀ V = I`` (``pod(...).explicit()``, the
+    snapshots X (n, T (N+1)) side by side).  E (n, n) the mass matrix (None: Euclidean)."""
+    states = as_float_array(trajectories, "trajectories", 2)
+    return pod(states.reshape(-1, states.shape[-1]).T, order, E=E, method=method).explicit()
