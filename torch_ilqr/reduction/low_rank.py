@@ -22,8 +22,9 @@ equations)::
   increment of X are real, and ``[Re Zc, Im Zc]`` is a real factor of it.
 
 Shifted solves (``_ShiftedSolver``): one sparse LU (``splu``) per shift, or, for a cyclic
-tridiagonal pencil (the periodic 1-D FE models), LAPACK's tridiagonal ``gttrf``/``gttrs`` with a
-Sherman-Morrison-Woodbury correction for the two corners: O(n k) per shift.
+tridiagonal pencil (the periodic 1-D FE models), the cyclic solver of ``systems.cyclic`` (a
+Sherman-Morrison corner split over LAPACK's ``gttrf``/``gttrs``, or its compiled Thomas
+kernel): O(n k) per shift.
 
 Shifts. LR-ADI: "projection" shifts (default; as in M-M.E.S.S. and pyMOR): the stable Ritz values
 of the pencil projected onto the span of the latest factor block, recomputed whenever the last
