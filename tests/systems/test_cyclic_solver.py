@@ -116,3 +116,21 @@ def test_the_compiled_kernel_and_lapack_agree_on_dominant_matrices():
     fast = solve_cyclic(D, b, compiled_path=True)
     lapack = solve_cyclic(D, b, compiled_path=False)
     assert _relative(fast, lapack) <= _tolerance(_dense(D))
+
+
+@pytest.mark.parametrize("n", [6, 50])
+def test_the_in_place_newton_solve_reports_a_singular_matrix(n):
+    # the periodic Laplacian (constants in its null space): T of the corner split is regular,
+    # only the corner correction is singular; the solve must say so instead of returning the
+    # correction's huge quotient (it returned ~1e16 or inf as a success)
+    import torch
+
+    from torch_ilqr.systems.cyclic import solve_cyclic_destroying
+
+    laplacian = np.stack([np.ones(n), -2.0 * np.ones(n), np.ones(n)])
+    out = torch.empty(n, dtype=torch.float64)
+    ok = solve_cyclic_destroying(*laplacian.copy(), np.ones(n), np.empty((2, n)), out)
+    assert not ok and torch.isnan(out).all()
+    for compiled_path in (True, False):
+        with pytest.raises(SingularCyclicMatrix):
+            solve_cyclic(laplacian, np.ones(n), compiled_path=compiled_path)
