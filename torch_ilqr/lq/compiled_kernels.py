@@ -3,8 +3,8 @@ backward pass, the sweeps over members and steps, and a linear recursion, as pla
 NumPy arrays that ``build`` compiles (shapes and conventions: ``lq.compiled``, ``LQArrays``).
 
 Every loop is written out (no NumPy calls but ``np.dot`` from n = BLAS_MIN_N on), so that the
-compiled code is one pass over (member, step); the arithmetic's order decides the last bits
-of the results, which the tests compare bit for bit between the two sweeps.
+compiled code is one pass over (member, step).  The order of the arithmetic decides the last
+bits of the results (S symmetric bit for bit, the two sweeps' gains equal): keep it.
 """
 
 from __future__ import annotations
@@ -327,8 +327,8 @@ def _riccati_step(p, b, t, S, s, iS, j1, j0, shift, work, G):  # pragma: no cove
     # Levenberg–Marquardt shift > 0 factors Q_uu + shift · tr(Q_uu)/m · I and takes the value
     # of those gains (Tassa, Erez & Todorov 2012, eq. 11): Q_ux and Q_u replaced by
     # Y = Q_uu G + 2[Q_u | Q_ux] in the updates, and s0 gets ½(KᵀY_u − Y_xᵀk) more.  p is the
-    # problem (LQArrays), work a Workspace.  Whole arrays and indices, not views, come in: at
-    # small n a view per argument costs as much as the arithmetic.
+    # problem (LQArrays), work a Workspace.  Whole arrays and indices come in, and the step's
+    # views are taken once (``_step_views``): at small n a view costs as much as arithmetic.
     # Returns (Q_uu + shift positive definite, kᵀQ_u, kᵀQ_uu k).
     v = _step_views(p, b, t, S, s, iS, j1, G)
     _value_products(v, p.ptr, p.rows, work)
