@@ -85,23 +85,6 @@ class Workspace(NamedTuple):
     K: np.ndarray
     L: np.ndarray
     Quu: np.ndarray
-class StepViews(NamedTuple):
-    """One step's slices of ``LQArrays`` and the value at t+1: S1 (n, n), s1 (n,), d (n,),
-    A (n, n) (unused when sparse), Av (nnz,) A's CSC values, Bu (n, m), R (m, m), q (n,),
-    r (m,), and the gains G (m, 1+n) it writes."""
-
-    S1: np.ndarray
-    s1: np.ndarray
-    d: np.ndarray
-    A: np.ndarray
-    Av: np.ndarray
-    Bu: np.ndarray
-    R: np.ndarray
-    q: np.ndarray
-    r: np.ndarray
-    G: np.ndarray
-
-
 # The kernels and the helpers they call are module-level functions, compiled by ``_kernels``
 # on first use, which rebinds each helper's name to its numba dispatcher: the kernels then
 # call the compiled helpers as globals.  Not closure variables: numba keys its disk cache on
@@ -133,34 +116,27 @@ def _symmetric_sum(X, Y, out):  # pragma: no cover - compiled
             out[j, i] = v
 
 
-def _step_views(p, b, t, S, s, iS, j1, G):  # pragma: no cover - compiled
-    # StepViews of member b, step t of the problem p (LQArrays), from (S[iS, j1], s[iS, j1])
-    sparse = p.ptr.shape[0] > 0
-    Av = p.Av[_member(p.Av, b), t] if sparse else p.Av[0, 0]
-    R = p.R[_member(p.R, b), t if p.R.shape[1] > 1 else 0]
-    return StepViews(S[iS, j1], s[iS, j1], p.d[_member(p.d, b), t], p.A[_member(p.A, b), t],
-                     Av, p.Bu[b, t], R, p.q[b, t], p.r[b, t], G[b, t])
-
-
-def _value_products(v, ptr, rows, work):  # pragma: no cover - compiled
-    # w = s1 + S1 d, SA = S1 A, SB = S1 B (v: StepViews; A in CSC form when ptr is not empty)
-    w, SA, SB, P = work.w, work.SA, work.SB, work.P
-    S1, At, Bt = v.S1, v.A, v.Bu
+def _value_products(ptr, rows, d, bd, t, s1, S1, At, Avt, Bt, w, SA, SB, P
+                    ):  # pragma: no cover - compiled
+    # w = s1 + S1 d_t, SA = S1 A, SB = S1 B: s1 = (s, iS, j1) selects s's row and bd, t d's
+    # (at small n a view per row costs as much as the arithmetic); A in CSC form (ptr, rows,
+    # Avt) when ptr is not empty
     n, m = Bt.shape
     blas = n >= BLAS_MIN_N  # the n³ and n²m products by BLAS (np.dot), else as loops
     sparse = ptr.shape[0] > 0
     if sparse:  # P = Aᵀ S (S symmetric), then SA = Pᵀ
-        _sparse_tmul(ptr, rows, v.Av, S1, P)
+        _sparse_tmul(ptr, rows, Avt, S1, P)
         SA[:] = P.T
     elif blas:
         np.dot(S1, At, SA)
     if blas:
         np.dot(S1, Bt, SB)
     # (the inner loops run along contiguous rows: they vectorize)
+    s, iS, j1 = s1
     for i in range(n):
-        acc = v.s1[i]
+        acc = s[iS, j1, i]
         for l in range(n):
-            acc += S1[i, l] * v.d[l]
+            acc += S1[i, l] * d[bd, t, l]
         w[i] = acc  # s + S d
         if blas:
             continue
@@ -176,20 +152,18 @@ def _value_products(v, ptr, rows, work):  # pragma: no cover - compiled
                 SB[i, c] += sil * Bt[l, c]
 
 
-def _control_terms(v, ptr, rows, work):  # pragma: no cover - compiled
-    # H = [Q_u | Q_ux] = [r + Bᵀw | BᵀSA]
-    w, SA, SB, H, Hx = work.w, work.SA, work.SB, work.H, work.Hx
-    Bt, Avt = v.Bu, v.Av
+def _control_terms(ptr, rows, rt, Avt, Bt, w, SA, SB, H, Hx):  # pragma: no cover - compiled
+    # H = [Q_u | Q_ux] = [r_t + Bᵀw | BᵀSA]
     n, m = Bt.shape
     blas, sparse = n >= BLAS_MIN_N, ptr.shape[0] > 0
     loops = not blas and not sparse
-    H[:, 0] = v.r
+    H[:, 0] = rt
     if sparse:  # Q_ux = (SB)ᵀ A over A's nonzeros
         for j in range(n):
             for a in range(m):
                 acc = 0.0
-                for p in range(ptr[j], ptr[j + 1]):
-                    acc += Avt[p] * SB[rows[p], a]
+                for k in range(ptr[j], ptr[j + 1]):
+                    acc += Avt[k] * SB[rows[k], a]
                 H[a, 1 + j] = acc
     elif blas:
         np.dot(Bt.T, SA, Hx)
@@ -206,22 +180,21 @@ def _control_terms(v, ptr, rows, work):  # pragma: no cover - compiled
                     H[a, 1 + j] += bia * SA[i, j]
 
 
-def _factor_control_hessian(v, shift, work):  # pragma: no cover - compiled
-    # Q_uu = R + BᵀSB into work.Quu and the Cholesky factor of Q_uu + shift · tr(Q_uu)/m · I
-    # into work.L (lower triangle), row by row; False where that is not positive definite
-    Bt, Rt, SB, L, Quu = v.Bu, v.R, work.SB, work.L, work.Quu
+def _factor_control_hessian(R, br, tr, Bt, shift, SB, L, Quu):  # pragma: no cover - compiled
+    # Q_uu = R[br, tr] + BᵀSB into Quu and the Cholesky factor of Q_uu + shift · tr(Q_uu)/m · I
+    # into L (lower triangle), row by row; False where that is not positive definite
     n, m = Bt.shape
     add = 0.0
     if shift != 0.0:  # shift · tr(Q_uu) / m
         for a in range(m):
-            acc = Rt[a, a]
+            acc = R[br, tr, a, a]
             for i in range(n):
                 acc += Bt[i, a] * SB[i, a]
             add += acc
         add *= shift / m
     for a in range(m):
         for c in range(a + 1):
-            acc = 0.5 * (Rt[a, c] + Rt[c, a])
+            acc = 0.5 * (R[br, tr, a, c] + R[br, tr, c, a])
             for i in range(n):
                 acc += Bt[i, a] * SB[i, c]
             Quu[a, c] = acc
@@ -239,9 +212,8 @@ def _factor_control_hessian(v, shift, work):  # pragma: no cover - compiled
     return True
 
 
-def _solve_gains(work, Gt):  # pragma: no cover - compiled
+def _solve_gains(H, L, Quu, Gt):  # pragma: no cover - compiled
     # G = −Q_uu⁻¹ [Q_u | Q_ux] (forward, back substitution with L); returns (kᵀQ_u, kᵀQ_uu k)
-    H, L, Quu = work.H, work.L, work.Quu
     m = Gt.shape[0]
     for j in range(Gt.shape[1]):
         for a in range(m):
@@ -263,10 +235,9 @@ def _solve_gains(work, Gt):  # pragma: no cover - compiled
     return d1, d2
 
 
-def _shifted_terms(Gt, s0, work):  # pragma: no cover - compiled
+def _shifted_terms(Gt, s0, H, Hx, Quu):  # pragma: no cover - compiled
     # the shifted gains' value (Tassa, Erez & Todorov 2012, eq. 11): H ← Y = Q_uu G + 2H and
     # s0 += ½(KᵀY_u − Y_xᵀk)
-    H, Quu = work.H, work.Quu
     m, n = Gt.shape[0], Gt.shape[1] - 1
     H *= 2.0
     for a in range(m):
@@ -277,21 +248,20 @@ def _shifted_terms(Gt, s0, work):  # pragma: no cover - compiled
         for i in range(n):
             s0[i] += 0.5 * (Gt[a, 1 + i] * H[a, 0] - H[a, 1 + i] * Gt[a, 0])
     if n >= BLAS_MIN_N:
-        work.Hx[:] = H[:, 1:]
+        Hx[:] = H[:, 1:]
 
 
-def _value_update(v, ptr, rows, shift, s0, work):  # pragma: no cover - compiled
+def _value_update(ptr, rows, At, Avt, Gt, shift, s0, w, SA, P, H, Hx, K
+                  ):  # pragma: no cover - compiled
     # P = AᵀSA + Q_uxᵀ K (before symmetrization) and s0 += Aᵀ(s + S d) + Q_uxᵀ k
-    w, SA, P, H, Hx, K = work.w, work.SA, work.P, work.H, work.Hx, work.K
-    At, Avt, Gt = v.A, v.Av, v.G
-    n, m = v.Bu.shape
+    m, n = Gt.shape[0], Gt.shape[1] - 1
     blas, sparse = n >= BLAS_MIN_N, ptr.shape[0] > 0
     if sparse:
         _sparse_tmul(ptr, rows, Avt, SA, P)
         for j in range(n):
             acc = 0.0
-            for p in range(ptr[j], ptr[j + 1]):
-                acc += Avt[p] * w[rows[p]]
+            for k in range(ptr[j], ptr[j + 1]):
+                acc += Avt[k] * w[rows[k]]
             s0[j] += acc
     else:
         if blas:
@@ -328,20 +298,24 @@ def _riccati_step(p, b, t, S, s, iS, j1, j0, shift, work, G):  # pragma: no cove
     # of those gains (Tassa, Erez & Todorov 2012, eq. 11): Q_ux and Q_u replaced by
     # Y = Q_uu G + 2[Q_u | Q_ux] in the updates, and s0 gets ½(KᵀY_u − Y_xᵀk) more.  p is the
     # problem (LQArrays), work a Workspace.  Whole arrays and indices come in, and the step's
-    # views are taken once (``_step_views``): at small n a view costs as much as arithmetic.
+    # views are taken once, here: at small n a view costs as much as the arithmetic.
     # Returns (Q_uu + shift positive definite, kᵀQ_u, kᵀQ_uu k).
-    v = _step_views(p, b, t, S, s, iS, j1, G)
-    _value_products(v, p.ptr, p.rows, work)
-    _control_terms(v, p.ptr, p.rows, work)
-    if not _factor_control_hessian(v, shift, work):
+    A, ptr, rows, Av, Bu, d, Q, R, _, q, r, _ = p  # unpacked once: a field per use costs
+    w, SA, SB, P, H, Hx, K, L, Quu = work  # a reference count, as much as small arithmetic
+    S1, At, Bt, Gt = S[iS, j1], A[_member(A, b), t], Bu[b, t], G[b, t]
+    Avt = Av[_member(Av, b), t] if ptr.shape[0] > 0 else Av[0, 0]
+    _value_products(ptr, rows, d, _member(d, b), t, (s, iS, j1), S1, At, Avt, Bt, w, SA, SB, P)
+    _control_terms(ptr, rows, r[b, t], Avt, Bt, w, SA, SB, H, Hx)
+    if not _factor_control_hessian(R, _member(R, b), t if R.shape[1] > 1 else 0, Bt, shift, SB,
+                                   L, Quu):
         return False, 0.0, 0.0
-    d1, d2 = _solve_gains(work, v.G)
+    d1, d2 = _solve_gains(H, L, Quu, Gt)
     s0 = s[iS, j0]
-    s0[:] = v.q
+    s0[:] = q[b, t]
     if shift != 0.0:
-        _shifted_terms(v.G, s0, work)
-    _value_update(v, p.ptr, p.rows, shift, s0, work)
-    _symmetric_sum(work.P, p.Q[_member(p.Q, b)], S[iS, j0])
+        _shifted_terms(Gt, s0, H, Hx, Quu)
+    _value_update(ptr, rows, At, Avt, Gt, shift, s0, w, SA, P, H, Hx, K)
+    _symmetric_sum(P, Q[_member(Q, b)], S[iS, j0])
     return True, d1, d2
 
 
@@ -363,10 +337,11 @@ def _backward_sweep(p, b, out, work):  # pragma: no cover - compiled
     # positive definite
     N = p.Bu.shape[1]
     bf = _member(p.Qf, b)
-    out.s[b, N] = p.qN[b]
-    out.S[b, N] = 0.5 * (p.Qf[bf] + p.Qf[bf].T)  # symmetric bit for bit
+    S, s, G = out.S, out.s, out.G  # once, not per step (a field costs a reference count)
+    s[b, N] = p.qN[b]
+    S[b, N] = 0.5 * (p.Qf[bf] + p.Qf[bf].T)  # symmetric bit for bit
     for t in range(N - 1, -1, -1):
-        good, _, _ = _riccati_step(p, b, t, out.S, out.s, b, t + 1, t, 0.0, work, out.G)
+        good, _, _ = _riccati_step(p, b, t, S, s, b, t + 1, t, 0.0, work, G)
         if not good:
             return False
     return True
@@ -453,9 +428,9 @@ def _riccati_sweep(p, mu, out):  # pragma: no cover - compiled
             for j in range(n):
                 Sb[0, j1, i, j] = 0.5 * (p.Qf[bf, i, j] + p.Qf[bf, j, i])
         good, d1, d2 = True, 0.0, 0.0
+        G = out.G
         for t in range(N - 1, -1, -1):
-            good, e1, e2 = _riccati_step(p, b, t, Sb, sb, 0, (t + 1) % 2, t % 2, mu[b], work,
-                                         out.G)
+            good, e1, e2 = _riccati_step(p, b, t, Sb, sb, 0, (t + 1) % 2, t % 2, mu[b], work, G)
             if not good:
                 break
             d1 += e1
@@ -490,7 +465,7 @@ def _linear_recursion(M, c, z0, Z):  # pragma: no cover - compiled
                 Z[b, t + 1, i] = acc
 
 
-_HELPERS = ("_member", "_sparse_tmul", "_symmetric_sum", "_step_views", "_value_products",
+_HELPERS = ("_member", "_sparse_tmul", "_symmetric_sum", "_value_products",
             "_control_terms", "_factor_control_hessian", "_solve_gains", "_shifted_terms",
             "_value_update", "_riccati_step", "_fill_value", "_backward_sweep", "_forward_sweep")
 
