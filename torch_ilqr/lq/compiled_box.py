@@ -20,7 +20,7 @@ from torch_ilqr.lq.box_qp import BOX_QP_ARMIJO, BOX_QP_MAX_BACKTRACKS, BOX_QP_MA
 
 
 @_numba.kernels
-def _kernels(jit):
+def _qp_helpers(jit):
     # helpers as module globals (numba's disk cache keys on closure cells; see lq/compiled.py)
     global _free_solve, _box_qp_step, _objective
 
@@ -128,6 +128,92 @@ def _kernels(jit):
             free[a] = not ((x[a] <= lo[a] and acc > 0.0) or (x[a] >= hi[a] and acc < 0.0))
         return ok
 
+    return True
+
+
+@_numba.kernels
+def _sweep_helpers(jit):
+    global _q_terms, _value_update
+
+    @_numba.inlined()
+    def _q_terms(S, s, At, Bt, Rt, rt, SA, SB, H, Quu):  # pragma: no cover - compiled
+        # SA, SB, H = [Q_u | Q_ux] and Q_uu (symmetric) of one step, from S, s of the next
+        n, m = Bt.shape
+        for i in range(n):  # SA = S A, SB = S B
+            for j in range(n):
+                acc = 0.0
+                for e in range(n):
+                    acc += S[i, e] * At[e, j]
+                SA[i, j] = acc
+            for c in range(m):
+                acc = 0.0
+                for e in range(n):
+                    acc += S[i, e] * Bt[e, c]
+                SB[i, c] = acc
+        for a in range(m):  # H = [Q_u | Q_ux], Q_uu = R + BᵀSB (symmetric)
+            acc = rt[a]
+            for i in range(n):
+                acc += Bt[i, a] * s[i]
+            H[a, 0] = acc
+            for j in range(n):
+                acc = 0.0
+                for i in range(n):
+                    acc += Bt[i, a] * SA[i, j]
+                H[a, 1 + j] = acc
+            for c in range(a + 1):
+                acc = 0.5 * (Rt[a, c] + Rt[c, a])
+                for i in range(n):
+                    acc += Bt[i, a] * SB[i, c]
+                Quu[a, c] = acc
+                Quu[c, a] = acc
+
+    @_numba.inlined()
+    def _value_update(At, Gt, H, Quu, Y, qt, Qt, SA, s, S, s1, S1
+                      ):  # pragma: no cover - compiled
+        # returns the step's (Q_uᵀk, kᵀQ_uu k); s, S overwritten by this step's value
+        n, m = At.shape[0], Gt.shape[0]
+        d1, d2 = 0.0, 0.0
+        # the value of this policy: Y = Q_uu G + 2H, s ← q + Aᵀs + ½(KᵀY_u + Y_xᵀk),
+        # S ← sym(Q + AᵀSA + KᵀY_x)
+        for a in range(m):
+            d1 += Gt[a, 0] * H[a, 0]
+            for j in range(1 + n):
+                acc = 2.0 * H[a, j]
+                for c in range(m):
+                    acc += Quu[a, c] * Gt[c, j]
+                Y[a, j] = acc
+            for c in range(m):
+                d2 += Gt[a, 0] * Quu[a, c] * Gt[c, 0]
+        for i in range(n):
+            acc = qt[i]
+            for e in range(n):
+                acc += At[e, i] * s[e]
+            for a in range(m):
+                acc += 0.5 * (Gt[a, 1 + i] * Y[a, 0] + Y[a, 1 + i] * Gt[a, 0])
+            s1[i] = acc
+            for j in range(n):
+                acc = Qt[i, j]
+                for e in range(n):
+                    acc += At[e, i] * SA[e, j]
+                for a in range(m):
+                    acc += Gt[a, 1 + i] * Y[a, 1 + j]
+                S1[i, j] = acc
+        for i in range(n):
+            s[i] = s1[i]
+            for j in range(i + 1):
+                v = 0.5 * (S1[i, j] + S1[j, i])
+                S[i, j] = v
+                S[j, i] = v
+        return d1, d2
+
+    return True
+
+
+@_numba.kernels
+def _kernels(jit):
+    _qp_helpers()
+    _sweep_helpers()
+
     @jit
     def box_sweep(A, Bu, Q, R, Qf, q, r, qN, lower, upper, mu, qp_options, G, d12, pd, finite
                   ):  # pragma: no cover - compiled
@@ -151,33 +237,7 @@ def _kernels(jit):
             for t in range(N - 1, -1, -1):
                 At, Bt, Gt = A[b, t], Bu[b, t], G[b, t]
                 Rt = R[br, t if R.shape[1] > 1 else 0]
-                for i in range(n):  # SA = S A, SB = S B
-                    for j in range(n):
-                        acc = 0.0
-                        for e in range(n):
-                            acc += S[i, e] * At[e, j]
-                        SA[i, j] = acc
-                    for c in range(m):
-                        acc = 0.0
-                        for e in range(n):
-                            acc += S[i, e] * Bt[e, c]
-                        SB[i, c] = acc
-                for a in range(m):  # H = [Q_u | Q_ux], Q_uu = R + BᵀSB (symmetric)
-                    acc = r[b, t, a]
-                    for i in range(n):
-                        acc += Bt[i, a] * s[i]
-                    H[a, 0] = acc
-                    for j in range(n):
-                        acc = 0.0
-                        for i in range(n):
-                            acc += Bt[i, a] * SA[i, j]
-                        H[a, 1 + j] = acc
-                    for c in range(a + 1):
-                        acc = 0.5 * (Rt[a, c] + Rt[c, a])
-                        for i in range(n):
-                            acc += Bt[i, a] * SB[i, c]
-                        Quu[a, c] = acc
-                        Quu[c, a] = acc
+                _q_terms(S, s, At, Bt, Rt, r[b, t], SA, SB, H, Quu)
                 shift = 0.0
                 if mu[b] != 0.0:  # relative Levenberg–Marquardt: mu · tr(Q_uu) / m
                     for a in range(m):
@@ -211,37 +271,9 @@ def _kernels(jit):
                     break
                 for a in range(m):
                     Gt[a, 0] = x[a]
-                # the value of this policy: Y = Q_uu G + 2H, s ← q + Aᵀs + ½(KᵀY_u + Y_xᵀk),
-                # S ← sym(Q + AᵀSA + KᵀY_x)
-                for a in range(m):
-                    d1 += Gt[a, 0] * H[a, 0]
-                    for j in range(1 + n):
-                        acc = 2.0 * H[a, j]
-                        for c in range(m):
-                            acc += Quu[a, c] * Gt[c, j]
-                        Y[a, j] = acc
-                    for c in range(m):
-                        d2 += Gt[a, 0] * Quu[a, c] * Gt[c, 0]
-                for i in range(n):
-                    acc = q[b, t, i]
-                    for e in range(n):
-                        acc += At[e, i] * s[e]
-                    for a in range(m):
-                        acc += 0.5 * (Gt[a, 1 + i] * Y[a, 0] + Y[a, 1 + i] * Gt[a, 0])
-                    s1[i] = acc
-                    for j in range(n):
-                        acc = Q[bq, i, j]
-                        for e in range(n):
-                            acc += At[e, i] * SA[e, j]
-                        for a in range(m):
-                            acc += Gt[a, 1 + i] * Y[a, 1 + j]
-                        S1[i, j] = acc
-                for i in range(n):
-                    s[i] = s1[i]
-                    for j in range(i + 1):
-                        v = 0.5 * (S1[i, j] + S1[j, i])
-                        S[i, j] = v
-                        S[j, i] = v
+                e1, e2 = _value_update(At, Gt, H, Quu, Y, q[b, t], Q[bq], SA, s, S, s1, S1)
+                d1 += e1
+                d2 += e2
             if good:
                 d12[b, 0], d12[b, 1] = d1, d2
                 pd[b] = True

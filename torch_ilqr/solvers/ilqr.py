@@ -35,10 +35,14 @@ from torch_ilqr.solvers import implicit as implicit
 from torch_ilqr.solvers import time_parallel as _tp
 from torch_ilqr.solvers.bounds import ControlBounds, check_bounds
 from torch_ilqr.solvers.iterations import Members, converged, iterate, levenberg_marquardt, rows
+from torch_ilqr.solvers.line_search import (  # noqa: F401  (public here too)
+    DEFAULT_ALPHAS,
+    STEP_CONTROLS,
+    LineSearch,
+    line_search_options,
+)
 from torch_ilqr.solvers.result import ILQRResult, Status
 
-DEFAULT_ALPHAS = tuple(0.5**i for i in range(10))
-STEP_CONTROLS = ("relative", "proximal")
 MODES = ("sequential", "time-parallel")
 # time_parallel="auto" (docs/time_parallel.md, "Choosing the mode"): the time-parallel mode
 # for a line-searched, unbounded QuadraticCost problem with n <= AUTO_MAX_STATES on a CPU,
@@ -50,55 +54,6 @@ AUTO_MAX_BATCH = 256
 # solves with at most this many B·N·(n+m)² entries run with one intra-op thread
 # (docs/time_parallel.md, "Threads on a shared CPU")
 ONE_THREAD_MAX_WORK = 2**20
-
-
-@dataclasses.dataclass(frozen=True)
-class LineSearch:
-    """Options of the line search and its regularization: ``ILQR(..., line_search=
-    LineSearch(...))`` (line search on); ``ILQR``'s keywords of the same names build one.
-
-    alphas: the step sizes tried, largest first, in (0, 1].  armijo: the sufficient-decrease
-    fraction of the model's expected decrease.  regularization: the first shift μ (with
-    line_search=False a fixed one).  reg_factor, reg_min, reg_max: the shift's schedule
-    (× reg_factor after a failed step, ÷ after a success, 0 below reg_min,
-    LINE_SEARCH_FAILED above reg_max).  step_control: "relative" (μ tr Q_uu / m) or
-    "proximal" (an absolute μ with a trust-region update; docs/general_costs.md).
-    """
-
-    alphas: tuple[float, ...] = DEFAULT_ALPHAS
-    armijo: float = 1e-4
-    regularization: float = 0.0
-    reg_factor: float = 10.0
-    reg_min: float = 1e-8
-    reg_max: float = 1e8
-    step_control: str = "relative"
-
-    def __post_init__(self):
-        alphas = tuple(float(a) for a in self.alphas)
-        if not alphas or any(not 0 < a <= 1 for a in alphas):
-            raise ValueError(f"alphas must be a non-empty sequence in (0, 1], got {alphas}")
-        object.__setattr__(self, "alphas", alphas)
-        for name in ("armijo", "regularization", "reg_factor", "reg_min", "reg_max"):
-            object.__setattr__(self, name, float(getattr(self, name)))
-        if not self.regularization >= 0:
-            raise ValueError(f"regularization must be >= 0, got {self.regularization}")
-        if self.step_control not in STEP_CONTROLS:
-            raise ValueError(f"step_control must be one of {STEP_CONTROLS}, got "
-                             f"{self.step_control!r}")
-
-
-def _line_search_options(line_search, **keywords) -> tuple[bool, LineSearch]:
-    """ILQR's ``line_search`` (bool or LineSearch) and the keywords of LineSearch's fields as
-    (line search on, options); a LineSearch together with a changed keyword is an error."""
-    if isinstance(line_search, LineSearch):
-        default = LineSearch()
-        changed = sorted(k for k, v in LineSearch(**keywords).__dict__.items()
-                         if v != getattr(default, k))
-        if changed:
-            raise ValueError(f"line_search=LineSearch(...) and the keywords {changed} both "
-                             "given: set them in the LineSearch")
-        return True, line_search
-    return bool(line_search), LineSearch(**keywords)
 
 
 class _ProximalModel(StageModels):
@@ -306,7 +261,7 @@ class ILQR(nn.Module):
         self.cost = cost
         self.tol = float(tol)
         self.max_iter = int(max_iter)
-        self.line_search, self.line_search_options = _line_search_options(
+        self.line_search, self.line_search_options = line_search_options(
             line_search, alphas=alphas, armijo=armijo, regularization=regularization,
             reg_factor=reg_factor, reg_min=reg_min, reg_max=reg_max, step_control=step_control)
         self.logger = logger
