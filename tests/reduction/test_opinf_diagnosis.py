@@ -39,8 +39,16 @@ def test_a_grid_of_large_regularizers_is_warned_about(recwarn):
     (states, ddts, inputs), val = _data()
     reduction.select_regularization(states, ddts, inputs, val, grid=[1e-9, 1e-3, 1.0])
     assert not [w for w in recwarn if issubclass(w.category, reduction.ReductionWarning)]
+    # with noisy derivatives (10 % of their peak, seeded) a small λ overfits the noise: the
+    # larger λ of the grid wins by a margin of the problem (validation errors 0.76 against
+    # 0.15), not by rounding -- on exact data every λ <= 1e-9 scores ~2e-12, a tie that
+    # the BLAS's rounding breaks either way
+    noisy = ddts + 0.1 * np.abs(ddts).max() * np.random.default_rng(0).standard_normal(
+        ddts.shape)
     with pytest.warns(reduction.ReductionWarning, match="largest of the grid"):
-        reduction.select_regularization(states, ddts, inputs, val, grid=[1e-12, 1e-9])
+        best, scores = reduction.select_regularization(states, noisy, inputs, val,
+                                                       grid=[1e-4, 1e-1])
+    assert best.regularization == 1e-1 and scores[1e-1] < 0.3 < 0.6 < scores[1e-4]
     with pytest.warns(reduction.ReductionWarning, match="trivial prediction"):
         best, _ = reduction.select_regularization(states, ddts, inputs, val, grid=[1e6, 1e8])
     assert best.regularization == 1e6 and np.linalg.norm(best.A) < 1e-2  # shrunk to ~0
