@@ -52,6 +52,34 @@ def hankel_rtol(A, B, C, sigma):
     return n * kappa * eps * np.linalg.norm(P, 2) * np.linalg.norm(Q, 2) / np.asarray(sigma) ** 2
 
 
+def _lyapunov_inverse_norm(F):
+    """||(I (x) F + F (x) I)^-1||_2: the inverse of the Lyapunov operator X -> F X + X F^T."""
+    n = F.shape[0]
+    return 1.0 / np.linalg.svd(np.kron(np.eye(n), F) + np.kron(F, np.eye(n)),
+                               compute_uv=False)[-1]
+
+
+def lqg_rtol(A, B, C, R, P, Q, mu):
+    """Relative accuracy (same shape as mu) to which LQG characteristic values mu of (A, B, C),
+    R computed from the filter and control Riccati solutions P, Q agree, from the conditioning.
+
+    The filter equation A P + P A^T - P C^T C P + B B^T = 0 linearizes at P to the Lyapunov
+    operator of its closed loop A_f = A - P C^T C; a backward-stable solve perturbs the
+    equation's terms by <~ eps (2 ||A|| ||P|| + ||C||^2 ||P||^2 + ||B||^2), so
+    ||dP|| <~ eps ||L_f^-1|| (that sum) (Higham, ch. 16, for the Riccati case); likewise Q with
+    A_k = A - B R^-1 B^T Q.  As for ``hankel_rtol``, mu_i^2 = lambda_i(P Q) then moves by
+    <~ n (||dP|| ||Q|| + ||P|| ||dQ||), so d mu_i / mu_i <~ that / mu_i^2."""
+    eps = np.finfo(np.float64).eps
+    norm = lambda X: np.linalg.norm(X, 2)  # noqa: E731
+    Rinv = np.linalg.inv(R)
+    dP = eps * _lyapunov_inverse_norm(A - P @ C.T @ C) * (
+        2 * norm(A) * norm(P) + norm(C) ** 2 * norm(P) ** 2 + norm(B) ** 2)
+    dQ = eps * _lyapunov_inverse_norm((A - B @ Rinv @ B.T @ Q).T) * (
+        2 * norm(A) * norm(Q) + norm(B) ** 2 * norm(Rinv) * norm(Q) ** 2 + norm(C) ** 2)
+    n = A.shape[0]
+    return n * (dP * norm(Q) + norm(P) * dQ) / np.asarray(mu) ** 2
+
+
 def assert_hankel_values(s, A, B, C):
     """Hankel singular values s (descending) of a stable (A, B, C) against
     ``hankel_reference``, each to its own accuracy ``hankel_rtol``."""

@@ -9,9 +9,9 @@ import torch
 
 from tests.reduction.lti_helpers import (
     assert_hankel_values,
-    assert_values_match,
     freqresp,
     hinf_on_grid,
+    lqg_rtol,
     periodic_diffusion,
     random_stable,
 )
@@ -103,7 +103,12 @@ def test_lqg_values_match_scipy_riccati(n, m, p, shift):
     R = np.diag(np.linspace(1.0, 3.0, m))
     P, Q = lqg_riccati_reference(A, B, C, R)
     ref = np.sort(np.sqrt(np.abs(np.linalg.eigvals(P @ Q))))[::-1]
-    assert_values_match(lqg_characteristic_values(A, B, C, R), ref, rtol=1e-8)
+    mu = lqg_characteristic_values(A, B, C, R)
+    # each value to the accuracy the Riccati solutions allow (``lqg_rtol``: 2e-13 to 8e-6
+    # for the leading values here; the former flat 1e-8 was below it for a value 1e-4 mu_1
+    # on another BLAS), the squares to an absolute ~ eps ||P|| ||Q||
+    np.testing.assert_array_less(np.abs(mu - ref) / ref, lqg_rtol(A, B, C, R, P, Q, ref))
+    np.testing.assert_allclose(mu**2, ref**2, rtol=0, atol=1e-10 * ref[0] ** 2)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
