@@ -18,6 +18,7 @@ from torch_ilqr._internal.jacobians import autograd_jacobians
 from torch_ilqr._internal.linalg import matvec
 from torch_ilqr._internal.newton import RESIDUAL_TERMS, newton_tolerance  # noqa: F401
 from torch_ilqr._internal.validation import check_positive
+from torch_ilqr.dynamics import compiled_rollout
 
 METHODS = ("euler", "rk4", "backward_euler")
 
@@ -192,8 +193,16 @@ class DiscretizedSystem(DiscreteDynamics):
         """Open-loop simulation, X (..., N+1, n).  Backward Euler of a descriptor system fills
         a preallocated X and starts each Newton solve from the polynomial extrapolation
         through x_k and up to three earlier states (4 x_k − 6 x_{k−1} + 4 x_{k−2} − x_{k−3}
-        from k = 3); every other case is ``DiscreteDynamics.rollout``."""
-        if self.method != "backward_euler" or self._descriptor() is None:
+        from k = 3); backward Euler of a small dense quadratic model (a ROM) runs as one
+        compiled loop where ``compiled_rollout.applies``; every other case is
+        ``DiscreteDynamics.rollout``."""
+        if self.method != "backward_euler":
+            return super().rollout(x0, U)
+        if self._descriptor() is None:
+            if compiled_rollout.applies(self, x0, U):
+                X = compiled_rollout.rollout(self, x0, U)
+                if X is not None:
+                    return X
             return super().rollout(x0, U)
         N, n = U.shape[-2], x0.shape[-1]
         lead = torch.broadcast_shapes(x0.shape[:-1], U.shape[:-2])

@@ -1,0 +1,114 @@
+"""The compiled backward-Euler rollout of small dense quadratic models (``dynamics.
+compiled_rollout``) against its contract (each step's residual within the Newton tolerance)
+and against the torch rollout, to a bound derived from the two paths' step tolerances."""
+
+import copy
+
+import pytest
+import torch
+
+import torch_ilqr as ti
+from torch_ilqr.dynamics import DiscreteDynamics
+from torch_ilqr.dynamics import compiled_rollout as cr
+from torch_ilqr.systems.quadratic import DenseQuadraticTerm
+
+pytestmark = pytest.mark.skipif(cr._kernels() is None, reason="numba is not installed")
+N, DT = 200, 0.02
+
+
+def _model(n=6, m=2, seed=0, dtype=torch.float64, quad=0.3):
+    g = torch.Generator().manual_seed(seed)
+    M = torch.randn(n, n, generator=g, dtype=torch.float64) / n**0.5
+    A = M - (torch.linalg.eigvals(M).real.max() + 0.5) * torch.eye(n, dtype=torch.float64)
+    G = quad * torch.randn(n, n * n, generator=g, dtype=torch.float64) / n
+    B = torch.randn(n, m, generator=g, dtype=torch.float64)
+    system = ti.systems.QuadraticSystem(A, G, B, dtype=dtype)
+    assert type(system.G) is DenseQuadraticTerm
+    x0 = 0.5 * torch.randn(3, n, generator=g, dtype=torch.float64).to(dtype)
+    U = 0.5 * torch.randn(3, N, m, generator=g, dtype=torch.float64).to(dtype)
+    return ti.discretize(system, DT, "backward_euler"), x0, U
+
+
+def _residual_and_tolerance(dyn, X, U):
+    """Each step's max|y − x − dt f(y, u)| and the Newton tolerance it was solved to
+    (10 newton_tolerance with the floor of ‖dt f_y(y)‖∞, the acceptance rule of both paths),
+    evaluated in float64."""
+    eps = torch.finfo(X.dtype).eps
+    system = copy.deepcopy(dyn.system).to(torch.float64)
+    X, U = X.double(), U.double()
+    x, y = X[:, :-1], X[:, 1:]
+    r = (y - x - dyn.dt * system(y, U)).abs().amax(-1)
+    fy = system.jacobians(y, U)[0]
+    bound = torch.linalg.matrix_norm(dyn.dt * fy, float("inf"))
+    tol = torch.clamp(eps * (3 + bound), min=dyn.newton_tol) * (1 + x.abs().amax(-1))
+    return r, 10 * tol, fy
+
+
+def test_every_step_solves_the_backward_euler_equation():
+    dyn, x0, U = _model()
+    X = cr.rollout(dyn, x0, U)
+    assert X is not None and X.shape == (3, N + 1, 6) and torch.equal(X[:, 0], x0)
+    r, tol, _ = _residual_and_tolerance(dyn, X, U)
+    assert bool((r <= tol).all()), float((r / tol).max())
+
+
+def test_agrees_with_the_torch_rollout_to_the_propagated_step_tolerance():
+    """Both paths solve each step to max|r| <= tol_k (10 newton_tolerance), so each step's
+    state is within L_k tol_k of the exact one, L_k = ‖(I − dt f_y)⁻¹‖∞ = ‖∂x_{k+1}/∂x_k‖∞;
+    differences then grow by at most L_k per step: δ_{k+1} <= L_k (δ_k + 2 tol_k)."""
+    dyn, x0, U = _model()
+    X = cr.rollout(dyn, x0, U)
+    ref = DiscreteDynamics.rollout(dyn, x0, U)
+    _, tol, fy = _residual_and_tolerance(dyn, ref, U)
+    eye = torch.eye(6, dtype=torch.float64)
+    L = torch.linalg.matrix_norm(torch.linalg.inv(eye - dyn.dt * fy), float("inf"))
+    bound = torch.zeros(3, dtype=torch.float64)
+    for k in range(N):
+        bound = L[:, k] * (bound + 2 * tol[:, k])
+        assert bool(((X[:, k + 1] - ref[:, k + 1]).abs().amax(-1) <= bound).all()), k
+
+
+def test_discretized_rollout_takes_the_compiled_path_where_it_applies():
+    dyn, x0, U = _model()
+    assert cr.applies(dyn, x0, U)
+    assert torch.equal(dyn.rollout(x0, U), cr.rollout(dyn, x0, U))
+    # one x0 for a batch of control sequences: leading dims broadcast
+    assert torch.equal(dyn.rollout(x0[0], U), cr.rollout(dyn, x0[0].expand(3, -1), U))
+
+
+def test_float32():
+    dyn, x0, U = _model(dtype=torch.float32)
+    X = cr.rollout(dyn, x0, U)
+    assert X.dtype == torch.float32
+    r, tol, _ = _residual_and_tolerance(dyn, X, U)
+    assert bool((r <= tol).all()), float((r / tol).max())
+
+
+def test_gradients_stay_on_autograd():
+    dyn, x0, U = _model()
+    U = U.clone().requires_grad_(True)
+    assert not cr.applies(dyn, x0, U)
+    X = dyn.rollout(x0, U)
+    assert X.requires_grad
+    with torch.no_grad():
+        assert cr.applies(dyn, x0, U)
+
+
+def test_models_it_does_not_cover_use_the_torch_path():
+    dyn, x0, U = _model()
+    assert not cr.applies(ti.discretize(dyn.system, DT, "rk4"), x0, U)
+    sparse = ti.systems.QuadraticSystem(-torch.eye(20), torch.zeros(20, 400), torch.ones(20, 1))
+    assert type(sparse.G) is not DenseQuadraticTerm
+    assert not cr.applies(ti.discretize(sparse, DT, "backward_euler"), torch.zeros(20),
+                          torch.zeros(N, 1))
+
+
+def test_a_step_newton_cannot_reduce_falls_back_to_the_torch_path():
+    # a strong quadratic term and a long step: the explicit-Euler start is far off and a plain
+    # Newton step does not reduce max|r| (the torch path then takes Levenberg-Marquardt steps)
+    dyn, x0, U = _model(quad=30.0)
+    dyn = ti.discretize(dyn.system, 0.5, "backward_euler")
+    x0, U = 3 * x0, 3 * U[:, :20]
+    assert cr.applies(dyn, x0, U) and cr.rollout(dyn, x0, U) is None
+    assert torch.allclose(dyn.rollout(x0, U), DiscreteDynamics.rollout(dyn, x0, U), rtol=0,
+                          atol=0, equal_nan=True)
