@@ -29,7 +29,8 @@ MAX_STATES = 64
 
 
 @_numba.kernels
-def _kernels(jit):
+def _helpers(jit):
+    # module globals, so that numba's disk cache holds (see lq/compiled.py)
     global _field, _newton_matrix, _lu_solve
 
     @_numba.inlined()
@@ -92,6 +93,13 @@ def _kernels(jit):
                 acc -= J[i, j] * rhs[j]
             rhs[i] = acc / J[i, i]
         return True
+
+    return True
+
+
+@_numba.kernels
+def _kernels(jit):
+    _helpers()
 
     @jit
     def backward_euler_rollout(A, G2, Gs, Bm, dt, X, U, newton_tol, eps, max_iter
