@@ -112,3 +112,68 @@ def test_a_step_newton_cannot_reduce_falls_back_to_the_torch_path():
     assert cr.applies(dyn, x0, U) and cr.rollout(dyn, x0, U) is None
     assert torch.allclose(dyn.rollout(x0, U), DiscreteDynamics.rollout(dyn, x0, U), rtol=0,
                           atol=0, equal_nan=True)
+
+
+def _propagated_bound(dyn, X, U, K=None):
+    """Bound on |X_compiled − X_torch| per step: each path solves a step to max|r| <= tol_k,
+    within L_k tol_k of the exact step, and differences grow by L_k = ‖∂x_{k+1}/∂x_k‖∞ <=
+    ‖(I − dt f_y)⁻¹‖∞ ‖I + dt B K_k‖∞ (K_k the feedback gains, none in open loop)."""
+    _, tol, fy = _residual_and_tolerance(dyn, X, U)
+    n = X.shape[-1]
+    eye = torch.eye(n, dtype=torch.float64)
+    L = torch.linalg.matrix_norm(torch.linalg.inv(eye - dyn.dt * fy), float("inf"))
+    if K is not None:
+        BK = dyn.system.B.double() @ K.double()
+        L = L * torch.linalg.matrix_norm(eye + dyn.dt * BK, float("inf"))
+    bounds, bound = [], torch.zeros(X.shape[0], dtype=torch.float64)
+    for k in range(U.shape[1]):
+        bound = L[:, k] * (bound + 2 * tol[:, k])
+        bounds.append(bound)
+    return torch.stack(bounds, 1)
+
+
+def test_closed_loop_matches_the_torch_forward_pass(monkeypatch):
+    from torch_ilqr.solvers import ilqr
+
+    dyn, x0, U = _model()
+    X = cr.rollout(dyn, x0, U)
+    g = torch.Generator().manual_seed(3)
+    G = 0.1 * torch.randn(3, N, 2, 7, generator=g, dtype=torch.float64)
+    alpha = torch.tensor([1.0, 0.5, 0.25], dtype=torch.float64)
+    Xc, Uc = cr.closed_loop(dyn, X, U + 0.1, G, alpha)
+    monkeypatch.setattr(cr, "applies", lambda *a: False)
+    Xt, Ut = ilqr._forward(dyn, X, U + 0.1, G, alpha, None)
+    bound = _propagated_bound(dyn, Xt, Ut, G[..., 1:])
+    assert bool(((Xc[:, 1:] - Xt[:, 1:]).abs().amax(-1) <= bound).all())
+    # u_t = U_t + α k_t + K_t δx_t: differences come from δx_t only
+    du = (Uc - Ut).abs().amax(-1)
+    Knorm = torch.linalg.matrix_norm(G[..., 1:], float("inf"))
+    assert bool((du[:, 1:] <= Knorm[:, 1:] * bound[:, :-1] * (1 + 1e-12) + 1e-15).all())
+
+
+def _solve(problem, monkeypatch=None):
+    if monkeypatch is not None:
+        monkeypatch.setattr(cr, "applies", lambda *a: False)
+    solver = ti.ILQR(problem.dynamics, problem.cost, tol=1e-10, line_search=True,
+                     time_parallel=False)
+    return solver.solve(problem.x0, problem.zero_controls())
+
+
+@pytest.mark.parametrize("orders", [(3,), (2, 3)], ids=["one ROM", "stacked"])
+def test_sequential_solves_on_roms_equal_the_torch_path(orders, monkeypatch):
+    """Same statuses and iterations; costs within 2 tol |J| (each run stops where its relative
+    cost change is <= tol; the two runs differ by Newton-tolerance rounding, ~1e-13 here)."""
+    from tests.beyond_helpers import tiny_burgers
+
+    fom, _ = tiny_burgers(3)
+    A, B, C = (M.numpy() for M in (fom.system.A, fom.system.B, fom.system.C))
+    bts = [ti.reduction.balanced_truncation(A, B, C, r) for r in orders]
+    rom = ti.problems.reduce(fom, bts if len(bts) > 1 else bts[0])
+    x0 = rom.x0 if rom.x0.ndim == 2 else rom.x0[None]  # as the solver batches them
+    assert cr.applies(rom.dynamics, x0, rom.zero_controls().expand(x0.shape[0], -1, -1))
+    compiled = _solve(rom)
+    torch_path = _solve(rom, monkeypatch)
+    assert compiled.statuses() == torch_path.statuses()
+    assert torch.equal(torch.as_tensor(compiled.iterations), torch.as_tensor(torch_path.iterations))
+    J, Jt = torch.as_tensor(compiled.cost), torch.as_tensor(torch_path.cost)
+    assert bool(((J - Jt).abs() <= 2e-10 * Jt.abs()).all())

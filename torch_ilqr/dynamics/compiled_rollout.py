@@ -1,8 +1,10 @@
-"""Compiled (numba) open-loop backward-Euler rollout of a dense quadratic model
-ẋ = A x + G (x ⊗ x) + B u (``QuadraticSystem`` with a ``DenseQuadraticTerm``: the ROMs of
+"""Compiled (numba) backward-Euler rollouts of dense quadratic models ẋ = A x + G (x ⊗ x) + B u
+(``QuadraticSystem`` with a ``DenseQuadraticTerm``, and ``StackedQuadraticSystem``: the ROMs of
 ``problems.reduce``), one loop over (member, step) instead of ~30 torch calls per Newton
-iteration.  Used by ``DiscretizedSystem.rollout`` where ``applies``: numba installed, CPU,
-float32/64, nothing requiring grad (a differentiable rollout stays on autograd), n <= MAX_STATES.
+iteration: open loop (``rollout``, used by ``DiscretizedSystem.rollout``) and under iLQR's
+policy u_t = U_t + α k_t + K_t (x_t − X_t) (``closed_loop``, used by the solver's forward
+pass).  Where ``applies``: numba installed, CPU, float32/64, nothing requiring grad (a
+differentiable rollout stays on autograd), n <= MAX_STATES.
 
 Each step solves r(y) = y − x − dt f(y, u) = 0 by the Newton iteration of
 ``DiscretizedSystem._newton`` with its start y = x + dt f(x, u) and its tolerance
@@ -102,11 +104,15 @@ def _kernels(jit):
     _helpers()
 
     @jit
-    def backward_euler_rollout(A, G2, Gs, Bm, dt, X, U, newton_tol, eps, max_iter
-                               ):  # pragma: no cover - compiled
-        # X (B, N+1, n) with X[:, 0] set: fills X[:, 1:]; returns False where it gives up
+    def backward_euler_rollout(A, G2, Gs, Bm, dt, X, U, gains, alpha, Xref, Uout, newton_tol,
+                               eps, max_iter):  # pragma: no cover - compiled
+        # X (B, N+1, n) with X[:, 0] set: fills X[:, 1:] and Uout (B, N, m) with the controls
+        # applied, U_t (open loop: gains empty) or U_t + α k_t + K_t (x_t − Xref_t) for
+        # gains = [k | K] (B, N, m, 1+n); member b uses the matrices [min(b, K − 1)] of A (K, n, n),
+        # G2 (K, n, n²), Gs (K, n, n, n), Bm (K, n, m).  Returns False where it gives up.
         Bn, N, m = U.shape
-        n = A.shape[0]
+        n = A.shape[1]
+        closed = gains.shape[0] > 0
         dtype = X.dtype
         Bu, f, yy = np.empty(n, dtype), np.empty(n, dtype), np.empty(n * n, dtype)
         y, r, y_try, r_try = (np.empty(n, dtype), np.empty(n, dtype), np.empty(n, dtype),
@@ -114,20 +120,29 @@ def _kernels(jit):
         J, piv = np.empty((n, n), dtype), np.empty(n, np.int64)
         base_tol = max(newton_tol, eps * RESIDUAL_TERMS)
         for b in range(Bn):
+            k = min(b, A.shape[0] - 1)
+            Ak, G2k, Gsk, Bk = A[k], G2[k], Gs[k], Bm[k]
             for t in range(N):
                 x = X[b, t]
+                for c in range(m):
+                    acc = U[b, t, c]
+                    if closed:
+                        acc += alpha[b] * gains[b, t, c, 0]
+                        for j in range(n):
+                            acc += gains[b, t, c, 1 + j] * (x[j] - Xref[b, t, j])
+                    Uout[b, t, c] = acc
                 xmax = 0.0
                 for i in range(n):
                     xmax = max(xmax, abs(x[i]))
                     acc = 0.0
                     for c in range(m):
-                        acc += Bm[i, c] * U[b, t, c]
+                        acc += Bk[i, c] * Uout[b, t, c]
                     Bu[i] = acc
                 tol = base_tol * (1.0 + xmax)
-                _field(A, G2, Bu, x, yy, f)
+                _field(Ak, G2k, Bu, x, yy, f)
                 for i in range(n):
                     y[i] = x[i] + dt * f[i]
-                _field(A, G2, Bu, y, yy, f)
+                _field(Ak, G2k, Bu, y, yy, f)
                 rmax = 0.0
                 for i in range(n):
                     r[i] = y[i] - x[i] - dt * f[i]
@@ -135,7 +150,7 @@ def _kernels(jit):
                 for _ in range(max_iter):
                     if not rmax > tol:
                         break
-                    bound = _newton_matrix(A, Gs, dt, y, J)
+                    bound = _newton_matrix(Ak, Gsk, dt, y, J)
                     tol = max(tol, max(newton_tol, eps * (RESIDUAL_TERMS + bound)) * (1.0 + xmax))
                     for i in range(n):
                         r_try[i] = r[i]
@@ -143,7 +158,7 @@ def _kernels(jit):
                         return False
                     for i in range(n):
                         y_try[i] = y[i] - r_try[i]
-                    _field(A, G2, Bu, y_try, yy, f)
+                    _field(Ak, G2k, Bu, y_try, yy, f)
                     m_try = 0.0
                     for i in range(n):
                         r_try[i] = y_try[i] - x[i] - dt * f[i]
@@ -162,37 +177,81 @@ def _kernels(jit):
     return backward_euler_rollout
 
 
-def applies(dyn, x0: Tensor, U: Tensor) -> bool:
-    """Whether ``rollout`` can take the compiled path for the discretized ``dyn``."""
+def _matrices(system) -> list | None:
+    """[A (K, n, n), G (K, n, n²), G + Gᵀ in (j, k) (K, n, n, n), B (K, n, m)] as NumPy arrays
+    (K = 1 for one model), or None for a model the kernel does not cover."""
     from torch_ilqr.systems.quadratic import DenseQuadraticTerm, QuadraticSystem
+    from torch_ilqr.systems.stacked import StackedQuadraticSystem
+
+    if isinstance(system, QuadraticSystem):
+        if (type(system).forward is not QuadraticSystem.forward
+                or type(system.G) is not DenseQuadraticTerm):
+            return None
+        A, G3, B = system.A[None], system.G.G3[None], system.B[None]
+    elif type(system) is StackedQuadraticSystem:
+        A, G3, B = system.A, system.G3, system.B
+    else:
+        return None
+    K, n = A.shape[:2]
+    return [t.detach().contiguous().numpy() for t in (
+        A, G3.reshape(K, n, n * n), G3 + G3.transpose(-1, -2), B)]
+
+
+def applies(dyn, x0: Tensor, U: Tensor) -> bool:
+    """Whether the compiled path can run ``dyn`` from x0 under U: backward Euler of a covered
+    model on CPU float32/64 tensors of its dtype, no grad, n <= MAX_STATES; for a stacked
+    model x0 (K, n) and U (K, N, m), one row per member."""
+    from torch_ilqr.systems.quadratic import QuadraticSystem
+    from torch_ilqr.systems.stacked import StackedQuadraticSystem
 
     system = getattr(dyn, "system", None)
-    return (dyn.method == "backward_euler" and isinstance(system, QuadraticSystem)
-            and type(system).forward is QuadraticSystem.forward
-            and type(system.G) is DenseQuadraticTerm
-            and system.state_dim <= MAX_STATES
-            and all(t.device.type == "cpu" and t.dtype == system.A.dtype
-                    and t.dtype in (torch.float32, torch.float64)
-                    for t in (x0, U, system.A))
+    if (getattr(dyn, "method", None) != "backward_euler"
+            or not isinstance(system, (QuadraticSystem, StackedQuadraticSystem))
+            or system.state_dim > MAX_STATES or _kernels() is None):
+        return False
+    if isinstance(system, StackedQuadraticSystem) and not (
+            x0.ndim == 2 and U.ndim == 3 and x0.shape[0] == U.shape[0] == system.batch_size):
+        return False
+    dtype = system.A.dtype
+    return (all(t.device.type == "cpu" and t.dtype == dtype for t in (x0, U, system.A))
+            and dtype in (torch.float32, torch.float64)
             and not (torch.is_grad_enabled()
                      and any(t.requires_grad for t in (x0, U, *system.parameters(),
                                                       *system.buffers())))
-            and _kernels() is not None)
+            and _matrices(system) is not None)
+
+
+def _run(dyn, X: Tensor, U: Tensor, gains: Tensor, alpha: Tensor, Xref: Tensor) -> Tensor | None:
+    """The kernel on X (B, N+1, n) (X[:, 0] set), U (B, N, m); the controls applied, or None."""
+    Uout = torch.empty(U.shape, dtype=U.dtype)
+    arrays = [t.detach().contiguous().numpy() for t in (U, gains, alpha, Xref)]
+    ok = _kernels()(*_matrices(dyn.system), float(dyn.dt), X.numpy(), *arrays, Uout.numpy(),
+                    float(dyn.newton_tol), float(torch.finfo(X.dtype).eps),
+                    int(dyn.newton_max_iter))
+    return Uout if ok else None
 
 
 def rollout(dyn, x0: Tensor, U: Tensor) -> Tensor | None:
     """X (..., N+1, n) of the backward-Euler rollout from x0 (..., n) under U (..., N, m),
     leading dims broadcast; None where the kernel gave up (module docstring)."""
-    system = dyn.system
-    N, n = U.shape[-2], x0.shape[-1]
+    N, n, m = U.shape[-2], x0.shape[-1], U.shape[-1]
     lead = torch.broadcast_shapes(x0.shape[:-1], U.shape[:-2])
     X = torch.empty(*lead, N + 1, n, dtype=x0.dtype)
     X[..., 0, :] = x0
-    Xf, Uf = X.view(-1, N + 1, n), U.expand(*lead, N, U.shape[-1]).reshape(-1, N, U.shape[-1])
-    G3 = system.G.G3.detach()
-    arrays = [t.detach().contiguous().numpy() for t in (
-        system.A, G3.reshape(n, n * n), G3 + G3.transpose(1, 2), system.B)]
-    ok = _kernels()(*arrays, float(dyn.dt), Xf.numpy(), Uf.detach().contiguous().numpy(),
-                    float(dyn.newton_tol), float(torch.finfo(x0.dtype).eps),
-                    int(dyn.newton_max_iter))
-    return X if ok else None
+    Uf = U.expand(*lead, N, m).reshape(-1, N, m)
+    none = torch.empty(0, 0, 0, 0, dtype=x0.dtype)
+    done = _run(dyn, X.view(-1, N + 1, n), Uf, none, torch.empty(0, dtype=x0.dtype),
+                torch.empty(0, 0, 0, dtype=x0.dtype))
+    return None if done is None else X
+
+
+def closed_loop(dyn, X: Tensor, U: Tensor, G: Tensor, alpha) -> tuple[Tensor, Tensor] | None:
+    """iLQR's forward pass: from X[:, 0], u_t = U_t + α k_t + K_t (x_t − X_t) with G = [k | K]
+    (B, N, m, 1+n) and α a float or (B,); returns (X_new (B, N+1, n), U_new (B, N, m)), or None
+    where the kernel gave up."""
+    Bn, N1, n = X.shape
+    Xn = torch.empty(X.shape, dtype=X.dtype)
+    Xn[:, 0] = X[:, 0].detach()
+    alpha = torch.as_tensor(alpha, dtype=X.dtype).expand(Bn)
+    Un = _run(dyn, Xn, U, G, alpha, X)
+    return None if Un is None else (Xn, Un)

@@ -22,7 +22,7 @@ from torch_ilqr._internal.validation import batch_inputs
 from torch_ilqr.costs.autodiff import AutodiffCost
 from torch_ilqr.costs.base import StageModels
 from torch_ilqr.costs.quadratic import QuadraticCost, check_cost_fits
-from torch_ilqr.dynamics import DiscreteDynamics
+from torch_ilqr.dynamics import DiscreteDynamics, compiled_rollout
 from torch_ilqr.lq import compiled as compiled_lq
 from torch_ilqr.lq.riccati import (
     BACKWARD_METHODS,
@@ -96,7 +96,12 @@ def _forward(dynamics, X: Tensor, U: Tensor, G: Tensor, alpha, F: Jacobians | No
 
     The open-loop parts U_t + α k_t (and, for implicit dynamics, the predictions' X_{t+1} +
     α B_t k_t) are formed for all steps before the loop; per step remain δx, K δx and the step.
+    Backward Euler of a small dense quadratic model (a ROM) runs compiled (compiled_rollout).
     """
+    if box is None and compiled_rollout.applies(dynamics, X[:, 0], U):
+        compiled = compiled_rollout.closed_loop(dynamics, X, U, G, alpha)
+        if compiled is not None:  # (else a step needs the torch path's LM fallback)
+            return compiled
     N = U.shape[1]
     a = alpha[:, None] if isinstance(alpha, Tensor) else float(alpha)  # (B, 1) or a float
     a_all = a[:, None] if isinstance(a, Tensor) else a
