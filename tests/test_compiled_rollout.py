@@ -177,3 +177,20 @@ def test_sequential_solves_on_roms_equal_the_torch_path(orders, monkeypatch):
     assert torch.equal(torch.as_tensor(compiled.iterations), torch.as_tensor(torch_path.iterations))
     J, Jt = torch.as_tensor(compiled.cost), torch.as_tensor(torch_path.cost)
     assert bool(((J - Jt).abs() <= 2e-10 * Jt.abs()).all())
+
+
+def test_auto_mode_runs_covered_models_sequentially():
+    """With its rollouts and backward pass compiled the sequential iteration is the faster one
+    on these models (docs/time_parallel.md, "Choosing the mode"); an MPC warm start (X0) still
+    goes time-parallel."""
+    from tests.beyond_helpers import tiny_burgers
+
+    _, rom = tiny_burgers(3)
+    solver = ti.ILQR(rom.dynamics, rom.cost, tol=1e-10, line_search=True)
+    assert cr.covers(rom.dynamics) and solver.mode == "auto"
+    assert solver.choose_mode(1, "cpu") == "sequential"
+    assert solver.choose_mode(1, "cpu", states=True) == "time-parallel"
+    assert solver.solve(rom.x0, rom.zero_controls()).mode == "sequential"
+    explicit = ti.discretize(rom.system, rom.dt, "euler")
+    assert not cr.covers(explicit)
+    assert ti.ILQR(explicit, rom.cost, line_search=True).choose_mode(1, "cpu") == "time-parallel"

@@ -197,18 +197,28 @@ def _matrices(system) -> list | None:
         A, G3.reshape(K, n, n * n), G3 + G3.transpose(-1, -2), B)]
 
 
-def applies(dyn, x0: Tensor, U: Tensor) -> bool:
-    """Whether the compiled path can run ``dyn`` from x0 under U: backward Euler of a covered
-    model on CPU float32/64 tensors of its dtype, no grad, n <= MAX_STATES; for a stacked
-    model x0 (K, n) and U (K, N, m), one row per member."""
+def covers(dyn) -> bool:
+    """Whether ``dyn`` is a model the compiled path runs (whatever the inputs): backward Euler
+    of a covered quadratic model with n <= MAX_STATES, numba installed."""
     from torch_ilqr.systems.quadratic import QuadraticSystem
     from torch_ilqr.systems.stacked import StackedQuadraticSystem
 
     system = getattr(dyn, "system", None)
-    if (getattr(dyn, "method", None) != "backward_euler"
-            or not isinstance(system, (QuadraticSystem, StackedQuadraticSystem))
-            or system.state_dim > MAX_STATES or _kernels() is None):
+    return (getattr(dyn, "method", None) == "backward_euler"
+            and isinstance(system, (QuadraticSystem, StackedQuadraticSystem))
+            and system.state_dim <= MAX_STATES and _kernels() is not None
+            and (isinstance(system, StackedQuadraticSystem) or _matrices(system) is not None))
+
+
+def applies(dyn, x0: Tensor, U: Tensor) -> bool:
+    """Whether the compiled path can run ``dyn`` from x0 under U: ``covers(dyn)``, CPU
+    float32/64 tensors of the model's dtype, no grad; for a stacked model x0 (K, n) and
+    U (K, N, m), one row per member."""
+    from torch_ilqr.systems.stacked import StackedQuadraticSystem
+
+    if not covers(dyn):
         return False
+    system = dyn.system
     if isinstance(system, StackedQuadraticSystem) and not (
             x0.ndim == 2 and U.ndim == 3 and x0.shape[0] == U.shape[0] == system.batch_size):
         return False
@@ -217,8 +227,7 @@ def applies(dyn, x0: Tensor, U: Tensor) -> bool:
             and dtype in (torch.float32, torch.float64)
             and not (torch.is_grad_enabled()
                      and any(t.requires_grad for t in (x0, U, *system.parameters(),
-                                                      *system.buffers())))
-            and _matrices(system) is not None)
+                                                      *system.buffers()))))
 
 
 def _run(dyn, X: Tensor, U: Tensor, gains: Tensor, alpha: Tensor, Xref: Tensor) -> Tensor | None:

@@ -20,7 +20,6 @@ from torch import Tensor, nn
 from torch_ilqr._internal.linalg import matvec
 from torch_ilqr._internal.validation import batch_inputs
 from torch_ilqr.costs.autodiff import AutodiffCost
-from torch_ilqr.costs.base import StageModels
 from torch_ilqr.costs.quadratic import QuadraticCost, check_cost_fits
 from torch_ilqr.dynamics import DiscreteDynamics, compiled_rollout
 from torch_ilqr.lq import compiled as compiled_lq
@@ -28,7 +27,6 @@ from torch_ilqr.lq.riccati import (
     BACKWARD_METHODS,
     Jacobians,
     _backward,
-    _quadratic_models,
     finite_rows,
 )
 from torch_ilqr.solvers import implicit as implicit
@@ -39,6 +37,7 @@ from torch_ilqr.solvers.line_search import (  # noqa: F401  (public here too)
     DEFAULT_ALPHAS,
     STEP_CONTROLS,
     LineSearch,
+    ProximalModel,
     line_search_options,
 )
 from torch_ilqr.solvers.result import ILQRResult, Status
@@ -54,27 +53,6 @@ AUTO_MAX_BATCH = 256
 # solves with at most this many B·N·(n+m)² entries run with one intra-op thread
 # (docs/time_parallel.md, "Threads on a shared CPU")
 ONE_THREAD_MAX_WORK = 2**20
-
-
-class _ProximalModel(StageModels):
-    """The cost's quadratic stage models plus μ|δu_k|²/2 per member (Q_uu + μI with an
-    absolute μ: a proximal term on the control step), on the half-cost scale of
-    ``AutodiffCost.quadratize``.  mu (B,)."""
-
-    def __init__(self, cost, mu: Tensor):
-        self.cost, self.mu = cost, mu
-
-    def quadratize(self, X: Tensor, U: Tensor) -> tuple[Tensor, Tensor]:
-        if isinstance(self.cost, StageModels):
-            L, LN = self.cost.quadratize(X, U)
-        else:
-            Ls, LN = _quadratic_models(self.cost, X, U, small=False)
-            L = torch.stack(Ls, dim=1)
-        n, m = X.shape[-1], U.shape[-1]
-        L = L.clone()
-        L[..., 1 + n:, 1 + n:] += self.mu[:, None, None, None] * torch.eye(
-            m, dtype=L.dtype, device=L.device)
-        return L, LN
 
 
 def forward_pass(
@@ -333,7 +311,10 @@ class ILQR(nn.Module):
             return self.mode
         if states:
             return "time-parallel"
-        fast = (torch.device(device).type == "cpu" and not grad and batch <= AUTO_MAX_BATCH)
+        cpu = torch.device(device).type == "cpu"
+        if cpu and compiled_rollout.covers(self.dynamics) and compiled_lq.available():
+            return "sequential"  # its rollouts and backward pass all compiled: faster
+        fast = cpu and not grad and batch <= AUTO_MAX_BATCH
         return "time-parallel" if fast else "sequential"
 
     def options(self) -> dict:
@@ -504,7 +485,7 @@ class ILQR(nn.Module):
     def _backward_pass(self, jac: Jacobians, X, U, cost, mu: Tensor, box):
         """The backward pass with this member's regularization mu (B,)."""
         if self.proximal:
-            model = _ProximalModel(cost, mu)
+            model = ProximalModel(cost, mu)
             return _backward(jac, X, U, model, None, box, "torch")
         use_mu = self.line_search or self.regularization > 0
         if box is not None:  # box-DDP: the compiled bounded sweep where it runs

@@ -1,9 +1,16 @@
 """iLQR's line-search options: the step sizes tried, the sufficient-decrease test and the
-schedule of the regularization shift on Q_uu (``ILQR(..., line_search=LineSearch(...))``)."""
+schedule of the regularization shift on Q_uu (``ILQR(..., line_search=LineSearch(...))``);
+the stage models of the proximal step control (``ProximalModel``)."""
 
 from __future__ import annotations
 
 import dataclasses
+
+import torch
+from torch import Tensor
+
+from torch_ilqr.costs.base import StageModels
+from torch_ilqr.lq.riccati import _quadratic_models
 
 DEFAULT_ALPHAS = tuple(0.5**i for i in range(10))
 STEP_CONTROLS = ("relative", "proximal")
@@ -56,3 +63,24 @@ def line_search_options(line_search, **keywords) -> tuple[bool, LineSearch]:
                              "given: set them in the LineSearch")
         return True, line_search
     return bool(line_search), LineSearch(**keywords)
+
+
+class ProximalModel(StageModels):
+    """The cost's quadratic stage models plus μ|δu_k|²/2 per member (Q_uu + μI with an
+    absolute μ: a proximal term on the control step), on the half-cost scale of
+    ``AutodiffCost.quadratize``.  mu (B,)."""
+
+    def __init__(self, cost, mu: Tensor):
+        self.cost, self.mu = cost, mu
+
+    def quadratize(self, X: Tensor, U: Tensor) -> tuple[Tensor, Tensor]:
+        if isinstance(self.cost, StageModels):
+            L, LN = self.cost.quadratize(X, U)
+        else:
+            Ls, LN = _quadratic_models(self.cost, X, U, small=False)
+            L = torch.stack(Ls, dim=1)
+        n, m = X.shape[-1], U.shape[-1]
+        L = L.clone()
+        L[..., 1 + n:, 1 + n:] += self.mu[:, None, None, None] * torch.eye(
+            m, dtype=L.dtype, device=L.device)
+        return L, LN
