@@ -194,3 +194,24 @@ def test_auto_mode_runs_covered_models_sequentially():
     explicit = ti.discretize(rom.system, rom.dt, "euler")
     assert not cr.covers(explicit)
     assert ti.ILQR(explicit, rom.cost, line_search=True).choose_mode(1, "cpu") == "time-parallel"
+
+
+def test_the_thesis_linearization_ablation_steps_compiled():
+    """It steps as the wrapped dynamics (only its Jacobians differ), so its rollouts and
+    forward passes are the compiled ones of the wrapped model."""
+    from tests.beyond_helpers import tiny_burgers
+    from torch_ilqr.dynamics.thesis import ThesisLinearization
+    from torch_ilqr.solvers import ilqr
+
+    _, rom = tiny_burgers(3)
+    dyn = ThesisLinearization(rom.dynamics)
+    assert cr.covers(dyn)
+    x0, U = rom.x0[None], rom.zero_controls()[None]
+    X = dyn.rollout(x0, U)
+    assert torch.equal(X, cr.rollout(rom.dynamics, x0, U))
+    g = torch.Generator().manual_seed(1)
+    G = 0.1 * torch.randn(1, U.shape[1], U.shape[2], 1 + X.shape[-1], generator=g,
+                          dtype=X.dtype)
+    Xc, Uc = cr.closed_loop(rom.dynamics, X, U, G, 0.5)
+    Xf, Uf = ilqr._forward(dyn, X, U, G, 0.5, None)
+    assert torch.equal(Xf, Xc) and torch.equal(Uf, Uc)

@@ -197,14 +197,28 @@ def _matrices(system) -> list | None:
         A, G3.reshape(K, n, n * n), G3 + G3.transpose(-1, -2), B)]
 
 
+def _stepped(dyn):
+    """The ``DiscretizedSystem`` whose steps ``dyn`` takes (the wrapped one of the thesis-
+    linearization ablation, which only linearizes differently), or None."""
+    from torch_ilqr.dynamics import DiscretizedSystem
+    from torch_ilqr.dynamics.thesis import ThesisLinearization
+
+    if isinstance(dyn, ThesisLinearization):
+        dyn = dyn.inner
+    return dyn if isinstance(dyn, DiscretizedSystem) else None
+
+
 def covers(dyn) -> bool:
     """Whether ``dyn`` is a model the compiled path runs (whatever the inputs): backward Euler
     of a covered quadratic model with n <= MAX_STATES, numba installed."""
     from torch_ilqr.systems.quadratic import QuadraticSystem
     from torch_ilqr.systems.stacked import StackedQuadraticSystem
 
-    system = getattr(dyn, "system", None)
-    return (getattr(dyn, "method", None) == "backward_euler"
+    dyn = _stepped(dyn)
+    if dyn is None:
+        return False
+    system = dyn.system
+    return (dyn.method == "backward_euler"
             and isinstance(system, (QuadraticSystem, StackedQuadraticSystem))
             and system.state_dim <= MAX_STATES and _kernels() is not None
             and (isinstance(system, StackedQuadraticSystem) or _matrices(system) is not None))
@@ -218,7 +232,7 @@ def applies(dyn, x0: Tensor, U: Tensor) -> bool:
 
     if not covers(dyn):
         return False
-    system = dyn.system
+    system = _stepped(dyn).system
     if isinstance(system, StackedQuadraticSystem) and not (
             x0.ndim == 2 and U.ndim == 3 and x0.shape[0] == U.shape[0] == system.batch_size):
         return False
@@ -232,6 +246,7 @@ def applies(dyn, x0: Tensor, U: Tensor) -> bool:
 
 def _run(dyn, X: Tensor, U: Tensor, gains: Tensor, alpha: Tensor, Xref: Tensor) -> Tensor | None:
     """The kernel on X (B, N+1, n) (X[:, 0] set), U (B, N, m); the controls applied, or None."""
+    dyn = _stepped(dyn)
     Uout = torch.empty(U.shape, dtype=U.dtype)
     arrays = [t.detach().contiguous().numpy() for t in (U, gains, alpha, Xref)]
     ok = _kernels()(*_matrices(dyn.system), float(dyn.dt), X.numpy(), *arrays, Uout.numpy(),

@@ -20,6 +20,9 @@ class ThesisLinearization(DiscreteDynamics):
     def step(self, x, u):
         return self.inner.step(x, u)
 
+    def rollout(self, x0, U):
+        return self.inner.rollout(x0, U)
+
     def step_jacobians(self, x, u, x_next=None):
         fx, fu = self.inner.system.jacobians(x, u)
         eye = torch.eye(self.state_dim, dtype=x.dtype, device=x.device)
