@@ -103,7 +103,10 @@ class StackedQuadraticSystem(ControlSystem):
     def jacobians(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
         """f_x = A_k + G_k (x ⊗ I + I ⊗ x) (K, ..., r, r), f_u = B_k (K, ..., r, m)."""
         r = self.state_dim
-        Gx = (self._members(x, self.Gs) @ x.unsqueeze(-1)).reshape(*x.shape[:-1], r, r)
+        # one (r², r) x (r, M) product per member over its M = x[k].numel() / r states: a
+        # broadcast Gs @ x[..., None] would first expand Gs to (K, ..., r², r)
+        xk = x.reshape(x.shape[0], -1, r)
+        Gx = (self.Gs @ xk.mT).mT.reshape(*x.shape[:-1], r, r)
         fx = self._members(x, self.A) + Gx
         fu = self._members(u, self.B).expand(*u.shape[:-1], *self.B.shape[1:])
         return fx, fu
