@@ -47,7 +47,7 @@ def _residual_and_tolerance(dyn, X, U):
 def test_every_step_solves_the_backward_euler_equation():
     dyn, x0, U = _model()
     X = cr.rollout(dyn, x0, U)
-    assert X is not None and X.shape == (3, N + 1, 6) and torch.equal(X[:, 0], x0)
+    assert X.shape == (3, N + 1, 6) and torch.equal(X[:, 0], x0)
     r, tol, _ = _residual_and_tolerance(dyn, X, U)
     assert bool((r <= tol).all()), float((r / tol).max())
 
@@ -109,9 +109,31 @@ def test_a_step_newton_cannot_reduce_falls_back_to_the_torch_path():
     dyn, x0, U = _model(quad=30.0)
     dyn = ti.discretize(dyn.system, 0.5, "backward_euler")
     x0, U = 3 * x0, 3 * U[:, :20]
-    assert cr.applies(dyn, x0, U) and cr.rollout(dyn, x0, U) is None
-    assert torch.allclose(dyn.rollout(x0, U), DiscreteDynamics.rollout(dyn, x0, U), rtol=0,
-                          atol=0, equal_nan=True)
+    x0[1], U[1] = 1e-3 * x0[1], 1e-3 * U[1]  # a mild member the kernel keeps
+    _, ok = cr._run(dyn, torch.cat([x0[:, None], torch.zeros(3, 20, 6, dtype=x0.dtype)], 1),
+                    U, torch.empty(0, 0, 0, 0, dtype=x0.dtype), torch.empty(0, dtype=x0.dtype),
+                    torch.empty(0, 0, 0, dtype=x0.dtype))
+    assert ok.tolist() == [False, True, False]
+    X = cr.rollout(dyn, x0, U)  # the handed-back members stepped by torch, exactly
+    ref = DiscreteDynamics.rollout(dyn, x0, U)
+    assert torch.allclose(X[[0, 2]], ref[[0, 2]], rtol=0, atol=0, equal_nan=True)
+    assert torch.equal(X[1], cr.rollout(dyn, x0[1:2], U[1:2])[0])
+
+
+def test_handed_back_members_of_a_forward_pass_run_through_torch(monkeypatch):
+    from torch_ilqr.solvers import ilqr
+
+    dyn, x0, U = _model(quad=30.0)
+    dyn = ti.discretize(dyn.system, 0.5, "backward_euler")
+    x0, U = 3 * x0, 3 * U[:, :20]
+    x0[1], U[1] = 1e-3 * x0[1], 1e-3 * U[1]
+    X = cr.rollout(dyn, x0, U)
+    G = torch.zeros(3, 20, 2, 7, dtype=x0.dtype)
+    Xf, Uf = ilqr._forward(dyn, X, U, G, 1.0, None)
+    monkeypatch.setattr(cr, "applies", lambda *a: False)
+    Xt, Ut = ilqr._forward(dyn, X, U, G, 1.0, None)
+    assert torch.allclose(Xf[[0, 2]], Xt[[0, 2]], rtol=0, atol=0, equal_nan=True)
+    assert torch.allclose(Uf, Ut, rtol=0, atol=0, equal_nan=True)
 
 
 def _propagated_bound(dyn, X, U, K=None):
@@ -140,7 +162,8 @@ def test_closed_loop_matches_the_torch_forward_pass(monkeypatch):
     g = torch.Generator().manual_seed(3)
     G = 0.1 * torch.randn(3, N, 2, 7, generator=g, dtype=torch.float64)
     alpha = torch.tensor([1.0, 0.5, 0.25], dtype=torch.float64)
-    Xc, Uc = cr.closed_loop(dyn, X, U + 0.1, G, alpha)
+    Xc, Uc, ok = cr.closed_loop(dyn, X, U + 0.1, G, alpha)
+    assert bool(ok.all())
     monkeypatch.setattr(cr, "applies", lambda *a: False)
     Xt, Ut = ilqr._forward(dyn, X, U + 0.1, G, alpha, None)
     bound = _propagated_bound(dyn, Xt, Ut, G[..., 1:])
@@ -212,6 +235,6 @@ def test_the_thesis_linearization_ablation_steps_compiled():
     g = torch.Generator().manual_seed(1)
     G = 0.1 * torch.randn(1, U.shape[1], U.shape[2], 1 + X.shape[-1], generator=g,
                           dtype=X.dtype)
-    Xc, Uc = cr.closed_loop(rom.dynamics, X, U, G, 0.5)
+    Xc, Uc, _ = cr.closed_loop(rom.dynamics, X, U, G, 0.5)
     Xf, Uf = ilqr._forward(dyn, X, U, G, 0.5, None)
     assert torch.equal(Xf, Xc) and torch.equal(Uf, Uc)

@@ -200,9 +200,7 @@ class DiscretizedSystem(DiscreteDynamics):
             return super().rollout(x0, U)
         if self._descriptor() is None:
             if compiled_rollout.applies(self, x0, U):
-                X = compiled_rollout.rollout(self, x0, U)
-                if X is not None:
-                    return X
+                return compiled_rollout.rollout(self, x0, U)
             return super().rollout(x0, U)
         N, n = U.shape[-2], x0.shape[-1]
         lead = torch.broadcast_shapes(x0.shape[:-1], U.shape[:-2])

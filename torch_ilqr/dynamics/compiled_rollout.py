@@ -12,8 +12,8 @@ Each step solves r(y) = y − x − dt f(y, u) = 0 by the Newton iteration of
 eps (3 + ‖dt f_y‖∞) (1 + max|x|)), the Newton matrix I − dt f_y(y) factored by Gaussian
 elimination with partial pivoting.  Where a Newton step does not reduce max|r| (the torch
 path then switches that member to Levenberg–Marquardt steps) or a step ends above 10 tol,
-the kernel gives up and ``rollout`` returns None: the caller runs the torch rollout, so the
-results are those of the torch path up to rounding within the Newton tolerance.
+the kernel hands that member back (``ok`` False) and it runs through torch, so every result is
+the torch path's up to rounding within the Newton tolerance.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ MAX_STATES = 64
 @_numba.kernels
 def _helpers(jit):
     # module globals, so that numba's disk cache holds (see lq/compiled.py)
-    global _field, _newton_matrix, _lu_solve
+    global _field, _newton_matrix, _lu_solve, _newton_solve
 
     @_numba.inlined()
     def _field(A, G2, Bu, y, yy, out):  # pragma: no cover - compiled
@@ -96,6 +96,45 @@ def _helpers(jit):
             rhs[i] = acc / J[i, i]
         return True
 
+    @_numba.inlined()
+    def _newton_solve(Ak, G2k, Gsk, Bu, dt, x, xmax, work, newton_tol, eps, max_iter
+                      ):  # pragma: no cover - compiled
+        # y = work[0] solving y − x − dt f(y, u) = 0 (f's input term Bu given); False where
+        # the torch path would switch to Levenberg–Marquardt or the step ends above 10 tol
+        y, r, y_try, r_try, f, yy, J, piv = work
+        n = x.shape[0]
+        tol = max(newton_tol, eps * RESIDUAL_TERMS) * (1.0 + xmax)
+        _field(Ak, G2k, Bu, x, yy, f)
+        for i in range(n):
+            y[i] = x[i] + dt * f[i]
+        _field(Ak, G2k, Bu, y, yy, f)
+        rmax = 0.0
+        for i in range(n):
+            r[i] = y[i] - x[i] - dt * f[i]
+            rmax = max(rmax, abs(r[i]))
+        for _ in range(max_iter):
+            if not rmax > tol:
+                break
+            bound = _newton_matrix(Ak, Gsk, dt, y, J)
+            tol = max(tol, max(newton_tol, eps * (RESIDUAL_TERMS + bound)) * (1.0 + xmax))
+            for i in range(n):
+                r_try[i] = r[i]
+            if not _lu_solve(J, r_try, piv):
+                return False
+            for i in range(n):
+                y_try[i] = y[i] - r_try[i]
+            _field(Ak, G2k, Bu, y_try, yy, f)
+            m_try = 0.0
+            for i in range(n):
+                r_try[i] = y_try[i] - x[i] - dt * f[i]
+                m_try = max(m_try, abs(r_try[i]))
+            if not m_try < rmax:  # the torch path's Levenberg–Marquardt case
+                return False
+            for i in range(n):
+                y[i], r[i] = y_try[i], r_try[i]
+            rmax = m_try
+        return rmax <= 10.0 * tol
+
     return True
 
 
@@ -104,22 +143,23 @@ def _kernels(jit):
     _helpers()
 
     @jit
-    def backward_euler_rollout(A, G2, Gs, Bm, dt, X, U, gains, alpha, Xref, Uout, newton_tol,
-                               eps, max_iter):  # pragma: no cover - compiled
+    def backward_euler_rollout(A, G2, Gs, Bm, dt, X, U, gains, alpha, Xref, Uout, ok,
+                               newton_tol, eps, max_iter):  # pragma: no cover - compiled
         # X (B, N+1, n) with X[:, 0] set: fills X[:, 1:] and Uout (B, N, m) with the controls
         # applied, U_t (open loop: gains empty) or U_t + α k_t + K_t (x_t − Xref_t) for
         # gains = [k | K] (B, N, m, 1+n); member b uses the matrices [min(b, K − 1)] of A (K, n, n),
-        # G2 (K, n, n²), Gs (K, n, n, n), Bm (K, n, m).  Returns False where it gives up.
+        # G2 (K, n, n²), Gs (K, n, n, n), Bm (K, n, m).  ok[b] = False where member b gave
+        # up (its X, Uout then partly written).
         Bn, N, m = U.shape
         n = A.shape[1]
         closed = gains.shape[0] > 0
         dtype = X.dtype
-        Bu, f, yy = np.empty(n, dtype), np.empty(n, dtype), np.empty(n * n, dtype)
-        y, r, y_try, r_try = (np.empty(n, dtype), np.empty(n, dtype), np.empty(n, dtype),
-                              np.empty(n, dtype))
-        J, piv = np.empty((n, n), dtype), np.empty(n, np.int64)
-        base_tol = max(newton_tol, eps * RESIDUAL_TERMS)
+        Bu = np.empty(n, dtype)
+        work = (np.empty(n, dtype), np.empty(n, dtype), np.empty(n, dtype), np.empty(n, dtype),
+                np.empty(n, dtype), np.empty(n * n, dtype), np.empty((n, n), dtype),
+                np.empty(n, np.int64))
         for b in range(Bn):
+            ok[b] = True
             k = min(b, A.shape[0] - 1)
             Ak, G2k, Gsk, Bk = A[k], G2[k], Gs[k], Bm[k]
             for t in range(N):
@@ -138,41 +178,13 @@ def _kernels(jit):
                     for c in range(m):
                         acc += Bk[i, c] * Uout[b, t, c]
                     Bu[i] = acc
-                tol = base_tol * (1.0 + xmax)
-                _field(Ak, G2k, Bu, x, yy, f)
-                for i in range(n):
-                    y[i] = x[i] + dt * f[i]
-                _field(Ak, G2k, Bu, y, yy, f)
-                rmax = 0.0
-                for i in range(n):
-                    r[i] = y[i] - x[i] - dt * f[i]
-                    rmax = max(rmax, abs(r[i]))
-                for _ in range(max_iter):
-                    if not rmax > tol:
-                        break
-                    bound = _newton_matrix(Ak, Gsk, dt, y, J)
-                    tol = max(tol, max(newton_tol, eps * (RESIDUAL_TERMS + bound)) * (1.0 + xmax))
-                    for i in range(n):
-                        r_try[i] = r[i]
-                    if not _lu_solve(J, r_try, piv):
-                        return False
-                    for i in range(n):
-                        y_try[i] = y[i] - r_try[i]
-                    _field(Ak, G2k, Bu, y_try, yy, f)
-                    m_try = 0.0
-                    for i in range(n):
-                        r_try[i] = y_try[i] - x[i] - dt * f[i]
-                        m_try = max(m_try, abs(r_try[i]))
-                    if not m_try < rmax:  # the torch path's Levenberg–Marquardt case
-                        return False
-                    for i in range(n):
-                        y[i], r[i] = y_try[i], r_try[i]
-                    rmax = m_try
-                if not rmax <= 10.0 * tol:
-                    return False
+                if not _newton_solve(Ak, G2k, Gsk, Bu, dt, x, xmax, work, newton_tol, eps,
+                                     max_iter):
+                    ok[b] = False
+                    break
+                y = work[0]
                 for i in range(n):
                     X[b, t + 1, i] = y[i]
-        return True
 
     return backward_euler_rollout
 
@@ -244,38 +256,50 @@ def applies(dyn, x0: Tensor, U: Tensor) -> bool:
                                                       *system.buffers()))))
 
 
-def _run(dyn, X: Tensor, U: Tensor, gains: Tensor, alpha: Tensor, Xref: Tensor) -> Tensor | None:
-    """The kernel on X (B, N+1, n) (X[:, 0] set), U (B, N, m); the controls applied, or None."""
+def _run(dyn, X: Tensor, U: Tensor, gains: Tensor, alpha: Tensor, Xref: Tensor
+         ) -> tuple[Tensor, Tensor]:
+    """The kernel on X (B, N+1, n) (X[:, 0] set), U (B, N, m): (the controls applied (B, N, m),
+    ok (B,) bool: False for a member that needs the torch path)."""
     dyn = _stepped(dyn)
     Uout = torch.empty(U.shape, dtype=U.dtype)
+    ok = torch.empty(X.shape[0], dtype=torch.bool)
     arrays = [t.detach().contiguous().numpy() for t in (U, gains, alpha, Xref)]
-    ok = _kernels()(*_matrices(dyn.system), float(dyn.dt), X.numpy(), *arrays, Uout.numpy(),
-                    float(dyn.newton_tol), float(torch.finfo(X.dtype).eps),
-                    int(dyn.newton_max_iter))
-    return Uout if ok else None
+    _kernels()(*_matrices(dyn.system), float(dyn.dt), X.numpy(), *arrays, Uout.numpy(),
+               ok.numpy(), float(dyn.newton_tol), float(torch.finfo(X.dtype).eps),
+               int(dyn.newton_max_iter))
+    return Uout, ok
 
 
-def rollout(dyn, x0: Tensor, U: Tensor) -> Tensor | None:
+def failed_members(ok: Tensor) -> Tensor | None:
+    """Indices of the members the kernel handed back (to run through torch), or None."""
+    return None if bool(ok.all()) else (~ok).nonzero().squeeze(1)
+
+
+def rollout(dyn, x0: Tensor, U: Tensor) -> Tensor:
     """X (..., N+1, n) of the backward-Euler rollout from x0 (..., n) under U (..., N, m),
-    leading dims broadcast; None where the kernel gave up (module docstring)."""
+    leading dims broadcast; the members the kernel hands back stepped by torch."""
+    from torch_ilqr.dynamics import DiscreteDynamics
+
     N, n, m = U.shape[-2], x0.shape[-1], U.shape[-1]
     lead = torch.broadcast_shapes(x0.shape[:-1], U.shape[:-2])
     X = torch.empty(*lead, N + 1, n, dtype=x0.dtype)
     X[..., 0, :] = x0
-    Uf = U.expand(*lead, N, m).reshape(-1, N, m)
-    none = torch.empty(0, 0, 0, 0, dtype=x0.dtype)
-    done = _run(dyn, X.view(-1, N + 1, n), Uf, none, torch.empty(0, dtype=x0.dtype),
-                torch.empty(0, 0, 0, dtype=x0.dtype))
-    return None if done is None else X
+    Xf, Uf = X.view(-1, N + 1, n), U.expand(*lead, N, m).reshape(-1, N, m)
+    _, ok = _run(dyn, Xf, Uf, torch.empty(0, 0, 0, 0, dtype=x0.dtype),
+                 torch.empty(0, dtype=x0.dtype), torch.empty(0, 0, 0, dtype=x0.dtype))
+    bad = failed_members(ok)
+    if bad is not None:
+        Xf[bad] = DiscreteDynamics.rollout(_stepped(dyn).select(bad), Xf[bad, 0], Uf[bad])
+    return X
 
 
-def closed_loop(dyn, X: Tensor, U: Tensor, G: Tensor, alpha) -> tuple[Tensor, Tensor] | None:
+def closed_loop(dyn, X: Tensor, U: Tensor, G: Tensor, alpha) -> tuple[Tensor, Tensor, Tensor]:
     """iLQR's forward pass: from X[:, 0], u_t = U_t + α k_t + K_t (x_t − X_t) with G = [k | K]
-    (B, N, m, 1+n) and α a float or (B,); returns (X_new (B, N+1, n), U_new (B, N, m)), or None
-    where the kernel gave up."""
-    Bn, N1, n = X.shape
+    (B, N, m, 1+n) and α a float or (B,); returns (X_new (B, N+1, n), U_new (B, N, m), ok (B,)),
+    the rows where ok is False to be run by the torch path."""
+    Bn = X.shape[0]
     Xn = torch.empty(X.shape, dtype=X.dtype)
     Xn[:, 0] = X[:, 0].detach()
     alpha = torch.as_tensor(alpha, dtype=X.dtype).expand(Bn)
-    Un = _run(dyn, Xn, U, G, alpha, X)
-    return None if Un is None else (Xn, Un)
+    Un, ok = _run(dyn, Xn, U, G, alpha, X)
+    return Xn, Un, ok

@@ -69,17 +69,21 @@ def forward_pass(
 
 
 def _forward(dynamics, X: Tensor, U: Tensor, G: Tensor, alpha, F: Jacobians | None,
-             box: ControlBounds | None = None):
+             box: ControlBounds | None = None, compiled: bool = True):
     """u_t = U_t + α k_t + K_t (x_t − X_t), G = [k | K] (B, N, m, 1+n), clamped to ``box``.
 
     The open-loop parts U_t + α k_t (and, for implicit dynamics, the predictions' X_{t+1} +
     α B_t k_t) are formed for all steps before the loop; per step remain δx, K δx and the step.
     Backward Euler of a small dense quadratic model (a ROM) runs compiled (compiled_rollout).
     """
-    if box is None and compiled_rollout.applies(dynamics, X[:, 0], U):
-        compiled = compiled_rollout.closed_loop(dynamics, X, U, G, alpha)
-        if compiled is not None:  # (else a step needs the torch path's LM fallback)
-            return compiled
+    if compiled and box is None and compiled_rollout.applies(dynamics, X[:, 0], U):
+        Xn, Un, ok = compiled_rollout.closed_loop(dynamics, X, U, G, alpha)
+        bad = compiled_rollout.failed_members(ok)  # (steps needing the LM fallback)
+        if bad is not None:
+            a = alpha[bad] if isinstance(alpha, Tensor) else alpha
+            Xn[bad], Un[bad] = _forward(dynamics.select(bad), *rows(bad, X, U, G), a,
+                                        None if F is None else F.select(bad), compiled=False)
+        return Xn, Un
     N = U.shape[1]
     a = alpha[:, None] if isinstance(alpha, Tensor) else float(alpha)  # (B, 1) or a float
     a_all = a[:, None] if isinstance(a, Tensor) else a
