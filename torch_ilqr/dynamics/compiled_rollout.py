@@ -189,24 +189,34 @@ def _kernels(jit):
     return backward_euler_rollout
 
 
-def _matrices(system) -> list | None:
-    """[A (K, n, n), G (K, n, n²), G + Gᵀ in (j, k) (K, n, n, n), B (K, n, m)] as NumPy arrays
-    (K = 1 for one model), or None for a model the kernel does not cover."""
+def _covered(system) -> bool:
+    """A model whose vector field the kernel evaluates: ``QuadraticSystem``'s own forward with a
+    dense quadratic term, or a ``StackedQuadraticSystem``."""
     from torch_ilqr.systems.quadratic import DenseQuadraticTerm, QuadraticSystem
     from torch_ilqr.systems.stacked import StackedQuadraticSystem
 
-    if isinstance(system, QuadraticSystem):
-        if (type(system).forward is not QuadraticSystem.forward
-                or type(system.G) is not DenseQuadraticTerm):
-            return None
-        A, G3, B = system.A[None], system.G.G3[None], system.B[None]
-    elif type(system) is StackedQuadraticSystem:
-        A, G3, B = system.A, system.G3, system.B
+    if type(system) is StackedQuadraticSystem:
+        return True
+    return (isinstance(system, QuadraticSystem)
+            and type(system).forward is QuadraticSystem.forward
+            and type(system.G) is DenseQuadraticTerm)
+
+
+def _matrices(system) -> list:
+    """[A (K, n, n), G (K, n, n²), G + Gᵀ in (j, k) (K, n, n, n), B (K, n, m)] of a covered
+    model as NumPy arrays (K = 1 for one model; a stack's symmetrized term is its own ``Gs``)."""
+    from torch_ilqr.systems.stacked import StackedQuadraticSystem
+
+    if isinstance(system, StackedQuadraticSystem):
+        K, n = system.A.shape[:2]
+        arrays = (system.A, system.G3.reshape(K, n, n * n), system.Gs.reshape(K, n, n, n),
+                  system.B)
     else:
-        return None
-    K, n = A.shape[:2]
-    return [t.detach().contiguous().numpy() for t in (
-        A, G3.reshape(K, n, n * n), G3 + G3.transpose(-1, -2), B)]
+        G3 = system.G.G3
+        n = G3.shape[0]
+        arrays = (system.A[None], G3.reshape(1, n, n * n), (G3 + G3.transpose(-1, -2))[None],
+                  system.B[None])
+    return [t.detach().contiguous().numpy() for t in arrays]
 
 
 def _stepped(dyn):
@@ -223,17 +233,9 @@ def _stepped(dyn):
 def covers(dyn) -> bool:
     """Whether ``dyn`` is a model the compiled path runs (whatever the inputs): backward Euler
     of a covered quadratic model with n <= MAX_STATES, numba installed."""
-    from torch_ilqr.systems.quadratic import QuadraticSystem
-    from torch_ilqr.systems.stacked import StackedQuadraticSystem
-
     dyn = _stepped(dyn)
-    if dyn is None:
-        return False
-    system = dyn.system
-    return (dyn.method == "backward_euler"
-            and isinstance(system, (QuadraticSystem, StackedQuadraticSystem))
-            and system.state_dim <= MAX_STATES and _kernels() is not None
-            and (isinstance(system, StackedQuadraticSystem) or _matrices(system) is not None))
+    return (dyn is not None and dyn.method == "backward_euler" and _covered(dyn.system)
+            and dyn.system.state_dim <= MAX_STATES and _kernels() is not None)
 
 
 def applies(dyn, x0: Tensor, U: Tensor) -> bool:
